@@ -41,6 +41,20 @@ def comma_list(text: str) -> list[str]:
     return items
 
 
+def task_heads(text: str) -> dict[str, str]:
+    """``layer=yolov8,parts=hyctas`` -> ``{"layer": "yolov8", "parts": "hyctas"}``."""
+    from model.heads import HEAD_VARIANTS
+
+    heads = {}
+    for item in comma_list(text):
+        task, _, variant = item.partition("=")
+        if not task.strip() or variant.strip() not in HEAD_VARIANTS:
+            raise argparse.ArgumentTypeError(
+                f"must be TASK=HEAD with HEAD one of {', '.join(HEAD_VARIANTS)}, got {item!r}")
+        heads[task.strip()] = variant.strip()
+    return heads
+
+
 def port(text: str) -> int:
     value = _int(text)
     if not 0 <= value <= 65535:

@@ -99,3 +99,23 @@ def _seed_branch(model: MultiTaskModel, spec: TaskSpec, init_from) -> TaskBranch
     if seed.scale != model.scale:
         raise TeelabError(f"{init_from}: scale {seed.scale} differs from the model's {model.scale}")
     return seed.tasks[spec.name] if spec.name in seed.tasks else next(iter(seed.tasks.values()))
+
+
+def set_head(model: MultiTaskModel, task: str, variant: str) -> list[str]:
+    """Gives ``task`` a head of ``variant`` in place, keeping its neck.
+
+    The new head starts from the old one wherever names and shapes agree: going from
+    ``hyctas`` to ``yolov8`` keeps the convolutions and drops the attention block. Returns
+    the names of the branch's tensors that start fresh.
+    """
+    if task not in model.tasks:
+        raise TeelabError(f"the model has no task {task!r} (it has {', '.join(model.tasks)})")
+    old = model.tasks[task]
+    if old.head.variant == variant:
+        return []
+    branch = build_branch(old.spec, model.backbone.scale, variant, model.backbone.out_channels)
+    fresh = copy_matching(branch, old)
+    reference = next(model.parameters())
+    branch.to(device=reference.device, dtype=reference.dtype).train(model.training)
+    model.tasks[task] = branch
+    return fresh

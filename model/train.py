@@ -50,6 +50,7 @@ class TrainConfig:
     out: Path
     tasks: list[str] | None = None
     head: str = "hyctas"
+    task_heads: dict[str, str] = field(default_factory=dict)  # per-task head variant overrides
     scale: str = "n"
     imgsz: int = 640
     epochs: int = 100

@@ -15,7 +15,7 @@ from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 from model.augment import AugmentConfig
 from model.build import build_model
 from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
-from model.compose import add_task
+from model.compose import add_task, set_head
 from model.data import MultiTaskDataset, PartsCropDataset, make_loader
 from model.data_index import specs_from_folder
 from model.dataset_folder import check_dataset_folder, task_file
@@ -141,7 +141,19 @@ def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
 
 
 def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
-    """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks)."""
+    """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
+    with the heads of ``config.task_heads``; ``--resume`` keeps the run's own heads."""
+    model, parent = _starting_model(config, wanted)
+    if not config.resume:
+        for task, variant in config.task_heads.items():
+            if task not in wanted:
+                raise TeelabError(f"--task-heads names {task!r}, which is not trained "
+                                  f"(tasks: {', '.join(wanted)})")
+            set_head(model, task, variant)
+    return model, parent
+
+
+def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
     folder_specs = {s.name: s for s in specs_from_folder(config.data, wanted)}
     if config.resume:
         last = Path(config.out) / "last"

@@ -5,7 +5,7 @@ import json
 import os
 from pathlib import Path
 
-from app.argtypes import comma_list, image_size, non_negative_int, positive_int
+from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
 from model.errors import TeelabError
@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fine-tune the workspace's active model on its reviewed labels")
     p.add_argument("--tasks", type=comma_list, help="tasks to train (default: all in the data)")
     p.add_argument("--head", choices=("hyctas", "yolov8"), default="hyctas")
+    p.add_argument("--task-heads", type=task_heads, default={}, metavar="TASK=HEAD,...",
+                   help="per-task head variants, e.g. layer=yolov8,parts=yolov8; with "
+                        "--weights the task keeps its neck and whatever head weights fit")
     p.add_argument("--scale", choices=("n", "s", "m", "l", "x"), default="n")
     p.add_argument("--imgsz", type=image_size, default=None,
                    help="input size (default 640; with --from-active, the active model's)")
@@ -68,7 +71,8 @@ def config_from_args(args: argparse.Namespace, data: Path, out: Path):
     from model.train import TrainConfig
 
     return TrainConfig(
-        data=data, out=out, tasks=args.tasks, head=args.head, scale=args.scale,
+        data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
+        scale=args.scale,
         imgsz=args.imgsz or 640, epochs=args.epochs, batch=args.batch, lr=args.lr,
         optimizer=args.optimizer, schedule=args.schedule, workers=args.workers, seed=args.seed,
         weights=args.weights, resume=args.resume, device=args.device, augment=args.augment,

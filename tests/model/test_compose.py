@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from model.build import build_single_task
-from model.checkpoint import save_checkpoint
-from model.compose import add_task, compose
+from model.build import build_model, build_single_task
+from model.checkpoint import load_checkpoint, save_checkpoint
+from model.compose import add_task, compose, set_head
 from model.errors import TeelabError
 from model.tasks import TaskSpec
 
@@ -87,3 +87,31 @@ def test_add_task_refuses_a_name_it_has(singles):
     model = compose([folder / "state"], backbone_from=folder / "state")
     with pytest.raises(TeelabError, match="already has a task state"):
         add_task(model, STATE)
+
+
+def test_set_head_keeps_the_neck_and_the_convolutions_and_saves_a_mixed_model(tmp_path):
+    torch.manual_seed(5)
+    model = build_model([STATE, PARTS], "n", "hyctas").eval()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    fresh = set_head(model, "parts", "yolov8")
+    assert fresh == []  # a yolov8 head is a hyctas head without its attention block
+    after = model.state_dict()
+    dropped = [k for k in before if k not in after]
+    assert dropped and all(k.startswith("tasks.parts.head.") for k in dropped)
+    assert all(torch.equal(after[k], before[k]) for k in after)
+    assert model.tasks["parts"].head.variant == "yolov8"
+    assert model.tasks["state"].head.variant == "hyctas"
+    assert set_head(model, "state", "hyctas") == []
+    save_checkpoint(model, tmp_path / "mixed")
+    loaded, meta = load_checkpoint(tmp_path / "mixed")
+    assert meta["head"] == "mixed"
+    assert {n: b.head.variant for n, b in loaded.tasks.items()} == {"state": "hyctas",
+                                                                     "parts": "yolov8"}
+    images = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        want, got = model(images), loaded.eval()(images)
+    for task in ("state", "parts"):
+        for name, tensor in want[task].items():
+            assert torch.allclose(tensor, got[task][name], atol=1e-5), (task, name)
+    with pytest.raises(TeelabError, match="no task"):
+        set_head(model, "layer", "yolov8")
