@@ -2,14 +2,11 @@
 
 import argparse
 import json
-from pathlib import Path
 
-import static
 from app.argtypes import comma_list, image_size
+from labeller.schema import load_profile
 from model.errors import TeelabError
 from model.tasks import TaskSpec, parse_task_token
-
-SCHEMA = Path(static.__file__).parent / "schema" / "tshirt.json"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,10 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def schema_tasks() -> dict[str, TaskSpec]:
     """The default schema's tasks by name."""
-    document = json.loads(SCHEMA.read_text(encoding="utf-8"))
-    return {task["name"]: TaskSpec(task["name"], task["type"], tuple(task["classes"]),
-                                   tuple(task["kpt_shape"]) if task.get("kpt_shape") else None)
-            for task in document["tasks"]}
+    return {spec.name: spec for spec in load_profile().specs()}
 
 
 def resolve_tasks(tokens: list[str]) -> list[TaskSpec]:

@@ -3,11 +3,9 @@ codes the label maps carry for each part instance."""
 
 from __future__ import annotations
 
-import json
 from functools import lru_cache
-from pathlib import Path
 
-import static
+from labeller.schema import load_profile
 
 STATES = ("flat", "strip", "fold-2", "fold-4", "fold-s", "stack")
 SCENE_KINDS = ("single", "gaps", "touching", "same-color", "pile", "side-view")
@@ -26,10 +24,8 @@ MAP_CLASS = {MAP_COLLAR: "collar", MAP_SLEEVE_L: "sleeve", MAP_SLEEVE_R: "sleeve
 
 @lru_cache(maxsize=1)
 def schema_classes() -> dict[str, tuple[str, ...]]:
-    """Task name -> class names, in category-id order, from static/schema/tshirt.json."""
-    path = Path(static.__file__).parent / "schema" / "tshirt.json"
-    data = json.loads(path.read_text(encoding="utf-8"))
-    return {task["name"]: tuple(task["classes"]) for task in data["tasks"]}
+    """Task name -> class names, in category-id order, from the ``tshirt`` schema profile."""
+    return {task.name: task.classes for task in load_profile("tshirt").tasks}
 
 
 def category_id(task: str, name: str) -> int:
