@@ -17,8 +17,9 @@ $(BIN)/teelab: pyproject.toml
 
 venv: $(BIN)/teelab
 
+# DEMO_ARGS: extra `teelab demo` options, e.g. DEMO_ARGS="--port 8090"
 demo: venv
-	$(BIN)/teelab demo
+	$(BIN)/teelab demo $(DEMO_ARGS)
 
 test: venv
 	command -v chromium >/dev/null 2>&1 || (apt-get update -q && apt-get install -y -q chromium)
