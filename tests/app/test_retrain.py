@@ -19,19 +19,17 @@ from safetensors.torch import load_file
 
 from app import retrain
 from labeller import edits
-from labeller.importer import import_source
-from labeller.preannotate import preannotate
 from labeller.records import load_image
-from labeller.versions import active_model_version, get_model_version, register_model_version
+from labeller.versions import active_model_version, get_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import load_checkpoint
 from model.evaluate import evaluate_model
 from model.predictor import Predictor
 from tests.conftest import run_teelab
+from tests.retrain_workspace import build_retrain_workspace
 
 pytestmark = pytest.mark.slow
 
-THREADS = {"OMP_NUM_THREADS": "1"}
 IMGSZ = 160
 TASKS = ["state", "layer"]
 N_IMAGES, N_REVIEWED = 60, 40
@@ -41,20 +39,6 @@ RUN_TIMEOUT_S = 1500
 def settings(**changes) -> retrain.RetrainSettings:
     base = dict(epochs=1, batch=4, lr=2e-3, workers=0, threads=1, nice=0)
     return retrain.RetrainSettings(**{**base, **changes})
-
-
-def subset(src: Path, names: set[str], out: Path) -> Path:
-    """A dataset folder with only the images ``names`` of ``src`` and their labels."""
-    (out / "images").mkdir(parents=True)
-    for task_file in src.glob("*.json"):
-        doc = json.loads(task_file.read_text())
-        ids = {i["id"] for i in doc["images"] if i["file_name"] in names}
-        doc["images"] = [i for i in doc["images"] if i["id"] in ids]
-        doc["annotations"] = [a for a in doc["annotations"] if a["image_id"] in ids]
-        (out / task_file.name).write_text(json.dumps(doc))
-    for name in names:
-        shutil.copy(src / "images" / name, out / "images" / name)
-    return out
 
 
 def wait_for(ws, run_id: int, until=lambda run: not run.is_open, timeout=RUN_TIMEOUT_S):
@@ -82,29 +66,8 @@ def scores(checkpoint: Path, data: Path) -> dict[str, float]:
 def template(tmp_path_factory):
     """A closed workspace: 40 reviewed images (imported with their labels), 20 unreviewed
     ones pre-annotated by ``v1``, a weak model trained for one epoch on the reviewed ones."""
-    root = tmp_path_factory.mktemp("retrain")
-    result = run_teelab("synth", root / "synth", "--n", N_IMAGES, "--imgsz", IMGSZ, "--seed", 3)
-    assert result.returncode == 0, result.stderr
-    names = sorted(p.name for p in (root / "synth/images").iterdir())
-    reviewed = subset(root / "synth", set(names[:N_REVIEWED]), root / "reviewed")
-    plain = root / "plain"
-    plain.mkdir()
-    for name in names[N_REVIEWED:]:
-        shutil.copy(root / "synth/images" / name, plain / name)
-    result = run_teelab("train", "--data", reviewed, "--tasks", ",".join(TASKS), "--imgsz",
-                        IMGSZ, "--epochs", 1, "--batch", 4, "--workers", 0, "--out",
-                        root / "weak", env=THREADS)
-    assert result.returncode == 0, result.stderr
-    path = root / "ws"
-    with Workspace.create(path) as ws:
-        assert len(import_source(ws, reviewed).image_ids) == N_REVIEWED
-        assert len(import_source(ws, plain).image_ids) == N_IMAGES - N_REVIEWED
-        for suffix in (".safetensors", ".json"):
-            shutil.copy(root / "weak" / f"best{suffix}", ws.models_dir / f"v1{suffix}")
-        register_model_version(ws, "v1", checkpoint=(ws.models_dir / "v1").resolve(),
-                               status="active")
-        assert preannotate(ws, "v1").stored == N_IMAGES - N_REVIEWED
-    return path
+    return build_retrain_workspace(tmp_path_factory.mktemp("retrain"), N_IMAGES, N_REVIEWED,
+                                   IMGSZ, TASKS)
 
 
 def open_copy(template: Path, dst: Path) -> Workspace:

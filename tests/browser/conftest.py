@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import re
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -60,6 +62,15 @@ class Server:
             except OSError:
                 time.sleep(0.2)
         raise AssertionError(f"teelab serve did not open port {self.port}: {self.log.read_text()}")
+
+    def action_medians(self, user: str) -> dict[str, float]:
+        """The server's own median milliseconds per UI action of ``user``, from the lines
+        ``TEELAB_UI_TRACE=1`` makes it log."""
+        times: dict[str, list[float]] = {}
+        pattern = rf"teelab-ui: {re.escape(user)} (\w+) ([\d.]+) ms"
+        for action, ms in re.findall(pattern, self.log.read_text()):
+            times.setdefault(action, []).append(float(ms))
+        return {action: statistics.median(values) for action, values in times.items()}
 
     def stop(self) -> None:
         if self.process.poll() is None:

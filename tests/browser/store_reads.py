@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 from sqlalchemy import select
 
-from db.models import AuditEntry
+from db.models import AuditEntry, Image
 from labeller.records import ImageRecord, ShapeRecord, load_image
 from labeller.workspace import Workspace
 
@@ -21,6 +21,10 @@ class StoreReader:
 
     def image(self, image_id: int) -> ImageRecord:
         return load_image(self.ws, image_id)
+
+    def image_ids(self) -> list[int]:
+        with self.ws.session() as session:
+            return list(session.scalars(select(Image.id).order_by(Image.id)))
 
     def audit(self, user: str, image_id: int | None = None) -> list[AuditEntry]:
         with self.ws.session() as session:
@@ -64,6 +68,20 @@ def inner_point(mask: np.ndarray, exclude: np.ndarray | None = None) -> tuple[fl
     depth = cv2.distanceTransform(region.astype(np.uint8), cv2.DIST_L2, 5)
     y, x = np.unravel_index(int(np.argmax(depth)), depth.shape)
     return float(x), float(y), float(depth[y, x])
+
+
+def clear_points(record: ImageRecord) -> dict[int, tuple[float, float, float]]:
+    """For each garment of ``record``: the pixel deepest inside it and outside every other
+    garment, as (x, y, depth in px). A click there can only select that garment."""
+    masks = {g.id: mask_of(g, record.width, record.height) for g in garments(record)}
+    points = {}
+    for garment_id, mask in masks.items():
+        others = np.zeros_like(mask)
+        for other_id, other in masks.items():
+            if other_id != garment_id:
+                others |= other
+        points[garment_id] = inner_point(mask, others)
+    return points
 
 
 def largest_ring(shape: ShapeRecord) -> np.ndarray:

@@ -8,7 +8,6 @@ order, add and delete a vertex, cycle the view. Each checks the store.
 from __future__ import annotations
 
 import statistics
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +16,7 @@ import pytest
 from tests.browser import ui
 from tests.browser.store_reads import (
     StoreReader,
+    clear_points,
     garments,
     inner_point,
     largest_ring,
@@ -79,27 +79,14 @@ def test_overlay_is_drawn_over_the_image(flow):
 
 def test_click_selects_the_garment_and_shows_its_labels(flow):
     page, record = flow.page, flow.store.image(flow.image_id)
-    masks = {g.id: mask_of(g, flow.width, flow.height) for g in garments(record)}
-
-    def point(garment_id):  # deep inside the garment, away from every other one
-        others = np.zeros((flow.height, flow.width), bool)
-        for other_id, mask in masks.items():
-            if other_id != garment_id:
-                others |= mask
-        return inner_point(masks[garment_id], others)
-
-    points = {garment_id: point(garment_id) for garment_id in masks}
+    points = clear_points(record)  # deep inside each garment, away from every other one
     clicks = [g for g in garments(record) if points[g.id][2] >= 4]
     candidates = [g for g in clicks if g.class_of("state") != "strip"]
     assert candidates, "the synthetic image has no garment to relabel"
     target = max(candidates, key=lambda g: points[g.id][2])
     order = [g for g in clicks if g.id != target.id][:4] * 2 + [target]
-    for garment in order:
-        x, y, _ = points[garment.id]
-        start = time.perf_counter()
-        page.mouse.click(*flow.screen.to_screen(x, y))
-        ui.wait_text(page, rf"Shape #{garment.id}\b")
-        flow.timings.setdefault("click -> selection", []).append(time.perf_counter() - start)
+    flow.timings.setdefault("click -> selection", []).extend(ui.time_clicks(page, [
+        (g.id, flow.screen.to_screen(*points[g.id][:2])) for g in order]))
     text = ui.panel_text(page)
     for task, label in target.labels.items():
         assert label.class_name in text, f"{task} label {label.class_name} not shown"

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from labeller.versions import register_model_version
 from tests.browser import ui
 from tests.browser.conftest import REPO
-from tests.browser.store_reads import StoreReader, garments, inner_point, mask_of
+from tests.browser.store_reads import StoreReader, clear_points, garments
 
 pytestmark = pytest.mark.slow
 DOCS = REPO / "docs"
@@ -38,12 +37,7 @@ def test_a_planted_error_is_listed_and_leads_the_review_errors_queue(reviewer, s
     record = store.image(image_id)
     with_parts = {s.parent_id for s in record.shapes if s.task == "parts" and not s.rejected}
     garment = next(g for g in garments(record) if g.id in with_parts)
-    masks = {g.id: mask_of(g, record.width, record.height) for g in garments(record)}
-    others = np.zeros_like(masks[garment.id])
-    for other_id, mask in masks.items():
-        if other_id != garment.id:
-            others |= mask
-    x, y, _ = inner_point(masks[garment.id], others)
+    x, y, _ = clear_points(record)[garment.id]
     screen, _, _ = ui.measure_image(page, record.width, record.height)
     page.mouse.click(*screen.to_screen(x, y))
     ui.wait_text(page, rf"Shape #{garment.id}\b")

@@ -6,17 +6,15 @@ numbers go into docs/readme-ui.md. The server's own share comes from its action 
 
 from __future__ import annotations
 
-import re
 import statistics
 import time
 
-import numpy as np
 import pytest
 
 from tests.browser import ui
 from tests.browser.conftest import Server, run_teelab
 from tests.browser.datasets import stretched
-from tests.browser.store_reads import StoreReader, garments, inner_point, mask_of
+from tests.browser.store_reads import StoreReader, clear_points
 
 pytestmark = pytest.mark.slow
 ROUNDS = 10
@@ -34,13 +32,6 @@ def speed_server(synth_dataset, tmp_path_factory):
     server.stop()
 
 
-def _server_medians(log: str) -> dict[str, float]:
-    times: dict[str, list[float]] = {}
-    for action, ms in re.findall(r"teelab-ui: speedy (\w+) ([\d.]+) ms", log):
-        times.setdefault(action, []).append(float(ms))
-    return {action: statistics.median(values) for action, values in times.items()}
-
-
 def test_report_click_and_next_image_times(browser, speed_server):
     server, workspace = speed_server
     context = browser.new_context(viewport={"width": 1280, "height": 800})
@@ -51,27 +42,10 @@ def test_report_click_and_next_image_times(browser, speed_server):
         record = store.image(image_id)
         assert (record.width, record.height) == (1280, 960) and len(record.shapes) == 10
         screen, _, _ = ui.measure_image(page, record.width, record.height)
-        masks = {g.id: mask_of(g, record.width, record.height) for g in garments(record)}
-        targets = []
-        for garment_id, mask in masks.items():
-            others = np.zeros_like(mask)
-            for other_id, other in masks.items():
-                if other_id != garment_id:
-                    others |= other
-            x, y, depth = inner_point(mask, others)
-            if depth >= 4:
-                targets.append((garment_id, screen.to_screen(x, y)))
+        targets = [(garment_id, screen.to_screen(x, y))
+                   for garment_id, (x, y, depth) in clear_points(record).items() if depth >= 4]
         assert len(targets) >= 2
-        clicks = []
-        for round_ in range(ROUNDS):
-            garment_id, point = targets[round_ % len(targets)]
-            if round_ and targets[(round_ - 1) % len(targets)][0] == garment_id:
-                ui.press(page, "Escape")  # one garment only: clear, so each click selects
-                ui.wait_text(page, "Click a shape to select it")
-            start = time.perf_counter()
-            page.mouse.click(*point)
-            ui.wait_text(page, rf"Shape #{garment_id}\b")
-            clicks.append(time.perf_counter() - start)
+        clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(ROUNDS)])
         moves = []
         shown = image_id
         for _ in range(ROUNDS):
@@ -79,7 +53,7 @@ def test_report_click_and_next_image_times(browser, speed_server):
             ui.press(page, "n")
             shown = ui.wait_image(page, other_than=shown)
             moves.append(time.perf_counter() - start)
-        served = _server_medians(server.log.read_text())
+        served = server.action_medians("speedy")
         report = (f"click -> selection: median {statistics.median(clicks) * 1000:.0f} ms "
                   f"(server {served.get('click', float('nan')):.1f} ms); next image: median "
                   f"{statistics.median(moves) * 1000:.0f} ms (server "

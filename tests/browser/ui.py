@@ -149,6 +149,23 @@ def wait_text(page: Page, pattern: str, timeout_ms: int = WAIT_MS) -> float:
     return time.perf_counter() - start
 
 
+def time_clicks(page: Page, targets: list[tuple[int, tuple[float, float]]]) -> list[float]:
+    """Clicks each (shape id, screen point) in turn; returns the seconds from each click
+    until the selection panel names that shape. Where a click would not change the
+    selection (the same shape twice running), Escape clears it first."""
+    seconds, previous = [], None
+    for shape_id, point in targets:
+        if shape_id == previous:
+            press(page, "Escape")
+            wait_text(page, "Click a shape to select it")
+        start = time.perf_counter()
+        page.mouse.click(*point)
+        wait_text(page, rf"Shape #{shape_id}\b")
+        seconds.append(time.perf_counter() - start)
+        previous = shape_id
+    return seconds
+
+
 def press(page: Page, key: str) -> None:
     """A hotkey, with the focus on the canvas (not in a text field)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")

@@ -1,0 +1,128 @@
+"""While a retrain run trains, clicking through the UI stays responsive (issue 8).
+
+The run is real: the model panel's "Retrain now" button starts ``teelab train --workspace W
+--from-active`` in its own process (niced, one torch thread), on a workspace with a weak
+one-epoch model and 40 reviewed images. Once that process is in its training loop,
+garments are clicked in turn and each click is timed until the panel names the garment.
+The run must still be training after the last click, with its step count and CPU time
+moved on meanwhile, so the clicks really competed with it.
+
+Reported, never asserted as a timing (the convention of test_speed.py): the median is
+printed with the server's own share and the machine's load.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import pytest
+
+from app import retrain
+from labeller.workspace import Workspace
+from tests.browser import ui
+from tests.browser.conftest import Server
+from tests.browser.store_reads import StoreReader, clear_points
+from tests.retrain_workspace import build_retrain_workspace
+
+pytestmark = pytest.mark.slow
+CLICKS = 20
+USER = "clicker"
+SETTINGS = retrain.RetrainSettings(schedule=False, epochs=50, batch=4, workers=0, threads=1,
+                                   preannotate=False)
+
+
+@pytest.fixture(scope="module")
+def retrain_server(tmp_path_factory):
+    path = build_retrain_workspace(tmp_path_factory.mktemp("responsive"), n_images=60,
+                                   n_reviewed=40, imgsz=160, tasks=["state", "layer"])
+    with Workspace.open(path) as ws:
+        retrain.save_settings(ws, SETTINGS)  # what "Retrain now" runs with
+    server = Server(path, env={"TEELAB_UI_TRACE": "1"})
+    server.wait_ready()
+    yield server, path
+    server.stop()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU time of process ``pid`` so far."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_training(ws: Workspace, timeout_s: float = 600) -> retrain.RunInfo:
+    """The open run, once its process has taken a training step."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        run = retrain.run_status(ws)
+        assert run is not None, "Retrain now started no run"
+        assert run.is_open, f"run {run.id} ended before training: {run.status} {run.error}"
+        if run.progress.get("phase") == "training" and (run.progress.get("step") or 0) >= 1:
+            return run
+        time.sleep(0.5)
+    raise AssertionError(f"run never started training: {retrain.run_status(ws)}")
+
+
+def stop_run(ws: Workspace, timeout_s: float = 120) -> None:
+    """Cancels the open run and waits until it is marked done (failed: cancelled)."""
+    retrain.cancel_run(ws)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        run = retrain.run_status(ws)
+        if run is None or not run.is_open:
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"run did not stop after SIGTERM: {retrain.run_status(ws)}")
+
+
+def test_clicks_stay_responsive_while_a_run_trains(browser, retrain_server):
+    server, path = retrain_server
+    store = StoreReader(path)
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    try:
+        ui.sign_in(page, server.url, USER)
+        # The reviewed image with the most garments a click can tell apart.
+        candidates = {}
+        for image_id in store.image_ids():
+            record = store.image(image_id)
+            if record.status == "reviewed":
+                points = {g: p for g, p in clear_points(record).items() if p[2] >= 4}
+                candidates[image_id] = (record, points)
+        image_id = max(candidates, key=lambda i: len(candidates[i][1]))
+        record, points = candidates[image_id]
+        assert len(points) >= 2, "no reviewed image with two garments to click"
+        ui.fill(page, "Go to image", str(image_id))
+        ui.button(page, "Open").click()
+        ui.wait_text(page, rf"image #{image_id}\b")
+        screen, _, _ = ui.measure_image(page, record.width, record.height)
+        targets = [(garment_id, screen.to_screen(x, y)) for garment_id, (x, y, _) in points.items()]
+
+        ui.open_folder(page, "Model")
+        ui.button(page, "Retrain now").click()
+        ui.wait_text(page, r"Retrain run \d+ started")
+        before = wait_training(store.ws)
+        cpu_before = cpu_seconds(before.pid)
+        load = os.getloadavg()
+
+        clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(CLICKS)])
+
+        after = retrain.run_status(store.ws)
+        assert after.id == before.id and after.status == "running", after
+        assert after.progress["phase"] == "training", after.progress
+        assert after.progress["step"] > before.progress["step"], "the run made no progress"
+        assert cpu_seconds(after.pid) > cpu_before + 1.0, "the training process sat idle"
+        served = server.action_medians(USER)
+        median = statistics.median(clicks) * 1000
+        print(f"\n[ui while training] click -> selection: median {median:.0f} ms over "
+              f"{len(clicks)} clicks (min {min(clicks) * 1000:.0f}, max {max(clicks) * 1000:.0f}; "
+              f"server {served.get('click', float('nan')):.1f} ms) on a "
+              f"{record.width}x{record.height} image; run {after.id} went from step "
+              f"{before.progress['step']} to {after.progress['step']} meanwhile; load average "
+              f"{load[0]:.2f} before the clicks, {os.getloadavg()[0]:.2f} after")
+        assert len(clicks) == CLICKS
+    finally:
+        stop_run(store.ws)
+        store.close()
+        context.close()
