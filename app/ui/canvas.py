@@ -133,11 +133,16 @@ class Canvas:
         return on_scene_click
 
     # -- image and overlay -------------------------------------------------------------
+    @staticmethod
+    def display_for(view: ImageView) -> Display:
+        """The size the browser gets ``view``'s photo at."""
+        return Display.for_image(view.width, view.height)
+
     def show_image(self, view: ImageView) -> None:
         """Puts a new photo in place (down-scaled to the display size) and fits the view."""
         changed_size = self.frame != PixelFrame(view.width, view.height)
         self.frame = PixelFrame(view.width, view.height)
-        self.display = Display.for_image(view.width, view.height)
+        self.display = self.display_for(view)
         k = self.frame.units_per_pixel
         pixels = display_copy(view.pixels, self.display)
         with self.client.atomic():

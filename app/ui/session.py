@@ -23,6 +23,7 @@ from app.ui import auth, store_views
 from app.ui.canvas import Canvas
 from app.ui.drawing import DrawMode, flat_ring, nearest_on_edges
 from app.ui.export_panel import ExportPanel
+from app.ui.flush import send_apart
 from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
 from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
@@ -108,9 +109,8 @@ class AnnotatorSession:
         self.view = store_views.image_view(self.ws, self.layout, self.hub.pixels, image_id)
         self.selected, self.vertex = None, None
         self.draw.active, self.draw.points = False, []
-        self.canvas.show_image(self.view)
-        self._redraw()
         self.queue_panel.show_progress(self.hub.progress())
+        self._redraw(new_image=True)
 
     def reload_image(self) -> None:
         self._reload()
@@ -125,19 +125,26 @@ class AnnotatorSession:
         self.selected = selected if self.view.shape(selected) is not None else None
         self._redraw()
 
-    def _redraw(self) -> None:
+    def _redraw(self, new_image: bool = False) -> None:
+        """Shows ``self.view``: the panels first, in a message window of their own (see
+        app/ui/flush.py), then every scene change in one window, so that the browser
+        applies the photo, the overlay and the selection in the same frame."""
         view = self.view
         if view is None:
             return
         self._pickable = view.shapes_for(self.task)
-        self._id_map = render_id_map(self._pickable, self.canvas.display)
+        self._id_map = render_id_map(self._pickable, self.canvas.display_for(view))
         overlay = render_overlay(self._pickable, self.task, self.layout.classes,
-                                 *overlay_frame(self.canvas.display, self._id_map))
-        self.canvas.set_overlay(overlay)
-        self._show_selection()
+                                 *overlay_frame(self.canvas.display_for(view), self._id_map))
         self.instances.show(view, self.selected_shape)
         self.queue_panel.show_image(view, f"· image #{view.image_id}")
         self.header.content = self._header()
+        send_apart(self.client)
+        with self.client.atomic():
+            if new_image:
+                self.canvas.show_image(view)
+            self.canvas.set_overlay(overlay)
+            self._show_selection()
 
     def _show_selection(self) -> None:
         shape = self.selected_shape
@@ -317,11 +324,9 @@ class AnnotatorSession:
         hit = pick(self._id_map, self._pickable, self.canvas.display, x, y)
         self.selected = hit.shape_id if hit is not None else None
         self.vertex = None
-        # The panel first, in a message window of its own: the browser applies a window
-        # of GUI-only messages at once, but holds one with scene changes for its next
-        # frame, which a software-rendered page takes long to draw.
+        # The panel first, in a message window of its own (see app/ui/flush.py).
         self.instances.show(None, self.selected_shape)
-        self.client.flush()
+        send_apart(self.client)
         self._show_selection()
 
     def _insert_vertex(self, shape: ShapeView, x: float, y: float) -> None:

@@ -46,20 +46,24 @@ def test_report_click_and_next_image_times(browser, speed_server):
                    for garment_id, (x, y, depth) in clear_points(record).items() if depth >= 4]
         assert len(targets) >= 2
         clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(ROUNDS)])
-        moves = []
+        moves, drawn = [], []
         shown = image_id
         for _ in range(ROUNDS):
+            texture = ui.photo_texture(page)
             start = time.perf_counter()
             ui.press(page, "n")
             shown = ui.wait_image(page, other_than=shown)
             moves.append(time.perf_counter() - start)
+            ui.wait_photo_drawn(page, texture)
+            drawn.append(time.perf_counter() - start)
         served = server.action_medians("speedy")
         report = (f"click -> selection: median {statistics.median(clicks) * 1000:.0f} ms "
                   f"(server {served.get('click', float('nan')):.1f} ms); next image: median "
-                  f"{statistics.median(moves) * 1000:.0f} ms (server "
+                  f"{statistics.median(moves) * 1000:.0f} ms, photo drawn "
+                  f"{statistics.median(drawn) * 1000:.0f} ms (server "
                   f"{served.get('next_image', float('nan')):.1f} ms), {ROUNDS} rounds each")
         print(f"\n[ui speed, 1280x960, 10 instances] {report}")
-        assert len(clicks) == len(moves) == ROUNDS
+        assert len(clicks) == len(moves) == len(drawn) == ROUNDS
     finally:
         store.close()
         context.close()

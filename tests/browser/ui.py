@@ -166,6 +166,29 @@ def time_clicks(page: Page, targets: list[tuple[int, tuple[float, float]]]) -> l
     return seconds
 
 
+# The id of the photo's texture, through the scene that viser's client exposes for
+# end-to-end tests (``window.__viserMutable``).
+_PHOTO_TEXTURE = """() => {
+  const photo = ((window.__viserMutable || {}).nodeRefFromName || {})["/image"];
+  let id = null;
+  if (photo) photo.traverse(o => { if (o.material && o.material.map) id = o.material.map.uuid; });
+  return id;
+}"""
+
+
+def photo_texture(page: Page) -> str | None:
+    return page.evaluate(_PHOTO_TEXTURE)
+
+
+def wait_photo_drawn(page: Page, before: str | None, timeout_ms: int = WAIT_MS) -> None:
+    """Waits until the photo holds a texture other than ``before`` and the page has drawn a
+    frame since."""
+    page.wait_for_function(f"before => {{ const id = ({_PHOTO_TEXTURE})(); "
+                           "return id !== null && id !== before; }",
+                           arg=before, timeout=timeout_ms, polling=5)
+    page.evaluate("() => new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)))")
+
+
 def press(page: Page, key: str) -> None:
     """A hotkey, with the focus on the canvas (not in a text field)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")
