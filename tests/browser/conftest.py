@@ -98,15 +98,39 @@ def start_server(tmp_path) -> Iterator:
 
 
 @pytest.fixture(scope="session")
-def browser():
+def playwright_driver():
     # A missing chromium or playwright must fail the browser tests, never skip them.
     from playwright.sync_api import sync_playwright
 
     assert Path(CHROMIUM).exists(), f"{CHROMIUM} is missing: apt-get install chromium"
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True)
-        yield browser
-        browser.close()
+        yield pw
+
+
+@pytest.fixture(scope="session")
+def browser(playwright_driver):
+    browser = playwright_driver.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS,
+                                                headless=True)
+    yield browser
+    browser.close()
+
+
+# DESIGN section 8's flags make Chromium composite in software and read the whole WebGL
+# canvas back every frame (0.1-0.5 s here). Speed is also reported with WebGL drawn by
+# SwiftShader, which is closer to a desktop browser with a GPU; functional tests keep DESIGN's.
+GL_FLAGS = [flag for flag in CHROMIUM_FLAGS if flag != "--disable-gpu"] + [
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+@pytest.fixture(scope="session")
+def gl_browser(playwright_driver):
+    browser = playwright_driver.chromium.launch(executable_path=CHROMIUM, args=GL_FLAGS,
+                                                headless=True)
+    yield browser
+    browser.close()
+
+
+RENDERERS = {"design-flags": "browser", "swiftshader-gl": "gl_browser"}
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ import pytest
 from app import retrain
 from labeller.workspace import Workspace
 from tests.browser import ui
-from tests.browser.conftest import Server
+from tests.browser.conftest import RENDERERS, Server
 from tests.browser.store_reads import StoreReader, clear_points
 from tests.retrain_workspace import build_retrain_workspace
 
@@ -76,29 +76,34 @@ def stop_run(ws: Workspace, timeout_s: float = 120) -> None:
     raise AssertionError(f"run did not stop after SIGTERM: {retrain.run_status(ws)}")
 
 
-def test_clicks_stay_responsive_while_a_run_trains(browser, retrain_server):
+def _open_targets(page, server, store: StoreReader, user: str):
+    """Signs ``user`` in, opens the reviewed image with the most garments a click can tell
+    apart, and returns (record, [(garment_id, screen point)])."""
+    ui.sign_in(page, server.url, user)
+    candidates = {}
+    for image_id in store.image_ids():
+        record = store.image(image_id)
+        if record.status == "reviewed":
+            points = {g: p for g, p in clear_points(record).items() if p[2] >= 4}
+            candidates[image_id] = (record, points)
+    image_id = max(candidates, key=lambda i: len(candidates[i][1]))
+    record, points = candidates[image_id]
+    assert len(points) >= 2, "no reviewed image with two garments to click"
+    ui.fill(page, "Go to image", str(image_id))
+    ui.button(page, "Open").click()
+    ui.wait_text(page, rf"image #{image_id}\b")
+    screen, _, _ = ui.measure_image(page, record.width, record.height)
+    return record, [(garment_id, screen.to_screen(x, y)) for garment_id, (x, y, _) in points.items()]
+
+
+def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_server):
+    """One run; the clicks are timed in DESIGN's browser, then in the SwiftShader-GL one."""
     server, path = retrain_server
     store = StoreReader(path)
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
-    page = context.new_page()
+    contexts = [b.new_context(viewport={"width": 1280, "height": 800}) for b in (browser, gl_browser)]
     try:
-        ui.sign_in(page, server.url, USER)
-        # The reviewed image with the most garments a click can tell apart.
-        candidates = {}
-        for image_id in store.image_ids():
-            record = store.image(image_id)
-            if record.status == "reviewed":
-                points = {g: p for g, p in clear_points(record).items() if p[2] >= 4}
-                candidates[image_id] = (record, points)
-        image_id = max(candidates, key=lambda i: len(candidates[i][1]))
-        record, points = candidates[image_id]
-        assert len(points) >= 2, "no reviewed image with two garments to click"
-        ui.fill(page, "Go to image", str(image_id))
-        ui.button(page, "Open").click()
-        ui.wait_text(page, rf"image #{image_id}\b")
-        screen, _, _ = ui.measure_image(page, record.width, record.height)
-        targets = [(garment_id, screen.to_screen(x, y)) for garment_id, (x, y, _) in points.items()]
-
+        page = contexts[0].new_page()
+        record, targets = _open_targets(page, server, store, USER)
         ui.open_folder(page, "Model")
         ui.button(page, "Retrain now").click()
         ui.wait_text(page, r"Retrain run \d+ started")
@@ -106,7 +111,16 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, retrain_server):
         cpu_before = cpu_seconds(before.pid)
         load = os.getloadavg()
 
-        clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(CLICKS)])
+        medians = {}
+        for renderer, context in zip(RENDERERS, contexts, strict=True):
+            if renderer != "design-flags":
+                page.close()
+                page = context.new_page()
+                record, targets = _open_targets(page, server, store, f"{USER}-{renderer}")
+            clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(CLICKS)])
+            assert len(clicks) == CLICKS
+            medians[renderer] = (statistics.median(clicks) * 1000, min(clicks) * 1000,
+                                 max(clicks) * 1000)
 
         after = retrain.run_status(store.ws)
         assert after.id == before.id and after.status == "running", after
@@ -114,15 +128,16 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, retrain_server):
         assert after.progress["step"] > before.progress["step"], "the run made no progress"
         assert cpu_seconds(after.pid) > cpu_before + 1.0, "the training process sat idle"
         served = server.action_medians(USER)
-        median = statistics.median(clicks) * 1000
-        print(f"\n[ui while training] click -> selection: median {median:.0f} ms over "
-              f"{len(clicks)} clicks (min {min(clicks) * 1000:.0f}, max {max(clicks) * 1000:.0f}; "
-              f"server {served.get('click', float('nan')):.1f} ms) on a "
-              f"{record.width}x{record.height} image; run {after.id} went from step "
-              f"{before.progress['step']} to {after.progress['step']} meanwhile; load average "
-              f"{load[0]:.2f} before the clicks, {os.getloadavg()[0]:.2f} after")
-        assert len(clicks) == CLICKS
+        for renderer, (median, low, high) in medians.items():
+            print(f"\n[ui while training, {renderer}] click -> selection: median {median:.0f} ms "
+                  f"over {CLICKS} clicks (min {low:.0f}, max {high:.0f}; server "
+                  f"{served.get('click', float('nan')):.1f} ms) on a {record.width}x"
+                  f"{record.height} image")
+        print(f"run {after.id} went from step {before.progress['step']} to "
+              f"{after.progress['step']} meanwhile; load average {load[0]:.2f} before the "
+              f"clicks, {os.getloadavg()[0]:.2f} after")
     finally:
         stop_run(store.ws)
         store.close()
-        context.close()
+        for context in contexts:
+            context.close()

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from tests.browser import ui
-from tests.browser.conftest import Server, run_teelab
+from tests.browser.conftest import RENDERERS, Server, run_teelab
 from tests.browser.datasets import stretched
 from tests.browser.store_reads import StoreReader, clear_points
 
@@ -32,13 +32,16 @@ def speed_server(synth_dataset, tmp_path_factory):
     server.stop()
 
 
-def test_report_click_and_next_image_times(browser, speed_server):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_report_click_and_next_image_times(renderer, request, speed_server):
+    browser = request.getfixturevalue(RENDERERS[renderer])
     server, workspace = speed_server
+    user = f"speedy-{renderer}"
     context = browser.new_context(viewport={"width": 1280, "height": 800})
     page = context.new_page()
     store = StoreReader(workspace)
     try:
-        image_id = ui.sign_in(page, server.url, "speedy")
+        image_id = ui.sign_in(page, server.url, user)
         record = store.image(image_id)
         assert (record.width, record.height) == (1280, 960) and len(record.shapes) == 10
         screen, _, _ = ui.measure_image(page, record.width, record.height)
@@ -56,13 +59,13 @@ def test_report_click_and_next_image_times(browser, speed_server):
             moves.append(time.perf_counter() - start)
             ui.wait_photo_drawn(page, texture)
             drawn.append(time.perf_counter() - start)
-        served = server.action_medians("speedy")
+        served = server.action_medians(user)
         report = (f"click -> selection: median {statistics.median(clicks) * 1000:.0f} ms "
                   f"(server {served.get('click', float('nan')):.1f} ms); next image: median "
                   f"{statistics.median(moves) * 1000:.0f} ms, photo drawn "
                   f"{statistics.median(drawn) * 1000:.0f} ms (server "
                   f"{served.get('next_image', float('nan')):.1f} ms), {ROUNDS} rounds each")
-        print(f"\n[ui speed, 1280x960, 10 instances] {report}")
+        print(f"\n[ui speed, 1280x960, 10 instances, {renderer}] {report}")
         assert len(clicks) == len(moves) == len(drawn) == ROUNDS
     finally:
         store.close()
