@@ -23,15 +23,21 @@ def read_metrics(path: Path) -> list[dict]:
     return rows
 
 
-def series(rows: list[dict]) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
-    """Per-task loss and validation mask mAP50-95 series, one value per epoch."""
-    losses: dict[str, list[float]] = {}
-    maps: dict[str, list[float]] = {}
-    for row in rows:
+Series = dict[str, list[tuple[int, float]]]
+
+
+def series(rows: list[dict]) -> tuple[Series, Series]:
+    """Per-task (epoch, loss) and (epoch, validation mask mAP50-95) points; validation
+    points exist only for the epochs that ran it (``--val-every``)."""
+    losses: Series = {}
+    maps: Series = {}
+    for number, row in enumerate(rows, start=1):
+        epoch = int(row.get("epoch", number))
         for task, parts in row.get("loss", {}).items():
-            losses.setdefault(task, []).append(float(sum(parts.values())))
+            losses.setdefault(task, []).append((epoch, float(sum(parts.values()))))
         for task, value in row.get("val", {}).items():
-            maps.setdefault(task, []).append(float(value.get("segm_map", value.get("map", 0.0))))
+            maps.setdefault(task, []).append(
+                (epoch, float(value.get("segm_map", value.get("map", 0.0)))))
     return losses, maps
 
 
@@ -41,35 +47,39 @@ def draw_curves(rows: list[dict], out: Path, size: tuple[int, int] = (900, 360))
     width, height = size
     canvas = np.full((height, width, 3), 255, np.uint8)
     half = width // 2
-    _panel(canvas, (0, 0, half, height), losses, "train loss")
-    _panel(canvas, (half, 0, width, height), maps, "val mask mAP50-95", y_range=(0.0, 1.0))
+    epochs = [epoch for line in (*losses.values(), *maps.values()) for epoch, _ in line]
+    x_range = (min(epochs, default=1), max(epochs, default=1))
+    _panel(canvas, (0, 0, half, height), losses, "train loss", x_range)
+    _panel(canvas, (half, 0, width, height), maps, "val mask mAP50-95", x_range,
+           y_range=(0.0, 1.0))
     cv2.imwrite(str(out), canvas)
 
 
-def _panel(canvas: np.ndarray, frame: tuple[int, int, int, int], lines: dict[str, list[float]],
-           title: str, y_range: tuple[float, float] | None = None) -> None:
+def _panel(canvas: np.ndarray, frame: tuple[int, int, int, int], lines: Series, title: str,
+           x_range: tuple[int, int], y_range: tuple[float, float] | None = None) -> None:
     x0, y0, x1, y1 = frame
     left, right, top, bottom = x0 + 50, x1 - 15, y0 + 30, y1 - 35
     cv2.putText(canvas, title, (left, y0 + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
                 cv2.LINE_AA)
     cv2.rectangle(canvas, (left, top), (right, bottom), (180, 180, 180), 1)
-    values = [v for line in lines.values() for v in line]
+    values = [v for line in lines.values() for _, v in line]
     if not values:
         return
     low, high = y_range or (min(values), max(values))
     if high - low < 1e-9:
         high = low + 1.0
-    longest = max(len(line) for line in lines.values())
+    first, last = x_range
     for label_y, value in ((bottom, low), (top, high)):
         cv2.putText(canvas, f"{value:.3g}", (x0 + 2, label_y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
                     (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(canvas, f"epoch {longest}", (right - 70, bottom + 15), cv2.FONT_HERSHEY_SIMPLEX,
-                0.35, (80, 80, 80), 1, cv2.LINE_AA)
+    for label_x, epoch in ((left, first), (right - 70, last)):
+        cv2.putText(canvas, f"epoch {epoch}", (label_x, bottom + 15), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35, (80, 80, 80), 1, cv2.LINE_AA)
     for index, (name, line) in enumerate(sorted(lines.items())):
         colour = PALETTE[index % len(PALETTE)][::-1]
-        points = [(left + round((right - left) * i / max(1, longest - 1)),
+        points = [(left + round((right - left) * (epoch - first) / max(1, last - first)),
                    bottom - round((bottom - top) * (v - low) / (high - low)))
-                  for i, v in enumerate(line)]
+                  for epoch, v in line]
         if len(points) == 1:
             cv2.circle(canvas, points[0], 3, colour, -1)
         cv2.polylines(canvas, [np.array(points, np.int32)], False, colour, 2, cv2.LINE_AA)

@@ -42,6 +42,18 @@ def test_curves_png_is_drawn_and_torn_lines_are_dropped(tmp_path):
     assert image.shape == (360, 900, 3) and (image < 250).any()
 
 
+def test_curve_points_carry_their_epochs_when_validation_skips_some():
+    from model.curves import series
+
+    rows = [{"epoch": e, "loss": {"state": {"box": 1.0}},
+             **({"val": {"state": {"segm_map": 0.1 * e}}} if e % 2 == 0 else {})}
+            for e in range(1, 7)]
+    losses, maps = series(rows)
+    assert [epoch for epoch, _ in losses["state"]] == [1, 2, 3, 4, 5, 6]
+    assert [epoch for epoch, _ in maps["state"]] == [2, 4, 6]
+    assert [round(v, 3) for _, v in maps["state"]] == [0.2, 0.4, 0.6]
+
+
 def test_optimizer_state_round_trip_is_exact(tmp_path):
     from model.train_state import load_optimizer, save_optimizer
 
