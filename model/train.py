@@ -175,6 +175,7 @@ class _Run:
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
         self.start_epoch, self.best_score, self.metrics = 0, -1.0, {}
         self.epochs_done, self.digests = 0, []
+        self.started, self.lr = time.monotonic(), 0.0
         if config.resume:
             self._resume()
         self.step = self.start_epoch * self.steps_per_epoch
@@ -192,8 +193,7 @@ class _Run:
                               f"{self.config.epochs} epochs; raise --epochs to go on")
 
     def run(self) -> TrainResult:
-        started, interrupted = time.monotonic(), False
-        self.started = started
+        self.started, interrupted = time.monotonic(), False
         try:
             for epoch in range(self.start_epoch, self.config.epochs):
                 losses, stop = self._train_epoch(epoch)
@@ -215,7 +215,7 @@ class _Run:
                            f"({self.epochs_done} epochs done; --resume goes on)", file=sys.stderr)
         return TrainResult(out=self.out, best=self.out / "best", last=self.out / "last",
                            epochs_done=self.epochs_done, metrics=self.metrics,
-                           seconds=time.monotonic() - started, interrupted=interrupted)
+                           seconds=time.monotonic() - self.started, interrupted=interrupted)
 
     def _train_epoch(self, epoch: int) -> tuple[dict, bool]:
         """One pass over the loader; returns the mean loss parts per task and whether to stop."""

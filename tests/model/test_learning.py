@@ -1,0 +1,36 @@
+"""The loop learns: a 3-task model trained for a few CPU minutes on 24 synthetic scenes
+finds the ``state`` garments of its own training images (mask mAP50 >= 0.5).
+
+It shows learning, not accuracy: augmentation is off, the scenes are the simpler kinds
+(single garments and garments with gaps), and the score is on the training images.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from app.cli import main
+from model.checkpoint import load_checkpoint
+from model.train import TrainConfig, train
+from model.trainer_parts import score_model
+
+IMGSZ = 256
+SETTINGS = dict(imgsz=IMGSZ, epochs=40, batch=4, lr=3e-3, augment="off", parts_crops=False,
+                workers=0, threads=1, val_every=1000, val_images=1)
+
+
+@pytest.mark.slow
+def test_three_tasks_fit_their_training_images(tmp_path):
+    torch.set_num_threads(1)
+    data = tmp_path / "synth"
+    assert main(["synth", str(data), "--n", "24", "--seed", "1", "--imgsz", str(IMGSZ),
+                 "--scenes", "single,gaps"]) == 0
+    result = train(TrainConfig(data=data, out=tmp_path / "run", **SETTINGS))
+    model, _ = load_checkpoint(result.last)
+    assert list(model.specs) == ["layer", "parts", "state"]
+    report = score_model(model, list(model.specs), data, IMGSZ, split="train")
+    state = report["tasks"]["state"]["segm"]
+    print({task: round(scores["segm"]["map50"], 3) for task, scores in report["tasks"].items()})
+    assert report["tasks"]["state"]["images"] >= 15
+    assert state["map50"] >= 0.5, report["tasks"]["state"]
