@@ -5,9 +5,9 @@ import json
 import os
 from pathlib import Path
 
-from app.argtypes import comma_list, image_size, non_negative_int, positive_int
-from app.commands import NotAvailable
+from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
 from app.console import data_warnings_on_stderr
+from app.retrain_args import add_workspace_arguments
 from model.errors import TeelabError
 
 
@@ -32,8 +32,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fine-tune the workspace's active model on its reviewed labels")
     p.add_argument("--tasks", type=comma_list, help="tasks to train (default: all in the data)")
     p.add_argument("--head", choices=("hyctas", "yolov8"), default="hyctas")
+    p.add_argument("--task-heads", type=task_heads, default={}, metavar="TASK=HEAD,...",
+                   help="per-task head variants, e.g. layer=yolov8,parts=yolov8; with "
+                        "--weights the task keeps its neck and whatever head weights fit")
     p.add_argument("--scale", choices=("n", "s", "m", "l", "x"), default="n")
-    p.add_argument("--imgsz", type=image_size, default=640)
+    p.add_argument("--imgsz", type=image_size, default=None,
+                   help="input size (default 640; with --from-active, the active model's)")
     p.add_argument("--epochs", type=positive_int, default=100)
     p.add_argument("--batch", type=positive_int, default=16)
     p.add_argument("--lr", type=_positive_float, default=None,
@@ -60,14 +64,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", type=Path, metavar="RUN", help="run folder")
     p.add_argument("--json", action="store_true")
+    add_workspace_arguments(p)
 
 
 def config_from_args(args: argparse.Namespace, data: Path, out: Path):
     from model.train import TrainConfig
 
     return TrainConfig(
-        data=data, out=out, tasks=args.tasks, head=args.head, scale=args.scale,
-        imgsz=args.imgsz, epochs=args.epochs, batch=args.batch, lr=args.lr,
+        data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
+        scale=args.scale,
+        imgsz=args.imgsz or 640, epochs=args.epochs, batch=args.batch, lr=args.lr,
         optimizer=args.optimizer, schedule=args.schedule, workers=args.workers, seed=args.seed,
         weights=args.weights, resume=args.resume, device=args.device, augment=args.augment,
         parts_crops=args.parts_crops, val_every=args.val_every,
@@ -91,7 +97,11 @@ def is_main_process() -> bool:
 
 def run(args: argparse.Namespace) -> int:
     if args.workspace is not None:
-        raise NotAvailable("train --workspace")
+        from app.retrain_job import train_workspace
+
+        return train_workspace(args)
+    if args.from_active:
+        raise TeelabError("--from-active needs --workspace W (the workspace's active model)")
     if args.weights is not None and not Path(args.weights).with_suffix(".json").exists() \
             and not Path(str(args.weights) + ".json").exists():
         raise TeelabError(f"{args.weights}: no such checkpoint (NAME.safetensors + NAME.json)")
