@@ -16,8 +16,11 @@ from model.train import TrainConfig, train
 from model.trainer_parts import score_model
 
 IMGSZ = 256
-SETTINGS = dict(imgsz=IMGSZ, epochs=40, batch=4, lr=3e-3, augment="off", parts_crops=False,
-                workers=0, threads=1, val_every=1000, val_images=1)
+# SGD at YOLOv8's lr0 learned fastest of the settings tried (AdamW 1.5e-3..6e-3, batch 2,
+# yolov8 heads, 30-60 epochs): 240 steps of batch 4 reached state mask mAP50 0.58-0.74.
+SETTINGS = dict(imgsz=IMGSZ, epochs=60, batch=4, optimizer="sgd", lr=0.01, seed=1,
+                augment="off", parts_crops=False, workers=0, threads=1, val_every=1000,
+                val_images=1)
 
 
 @pytest.mark.slow
