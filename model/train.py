@@ -37,6 +37,7 @@ from model.curves import draw_curves, read_metrics
 from model.distributed import Rank, init_from_env, pick_device, shutdown
 from model.ema import ModelEMA
 from model.errors import TeelabError
+from model.interrupt import StepBoundaryInterrupt
 from model.schedule import learning_rate
 from model.train_state import load_optimizer, save_optimizer
 
@@ -177,6 +178,7 @@ class _Run:
         self.start_epoch, self.best_score, self.metrics = 0, -1.0, {}
         self.epochs_done, self.digests = 0, []
         self.started, self.lr = time.monotonic(), 0.0
+        self.interrupt = StepBoundaryInterrupt()
         if config.resume:
             self._resume()
         self.step = self.start_epoch * self.steps_per_epoch
@@ -196,18 +198,8 @@ class _Run:
     def run(self) -> TrainResult:
         self.started, interrupted = time.monotonic(), False
         try:
-            for epoch in range(self.start_epoch, self.config.epochs):
-                losses, stop = self._train_epoch(epoch)
-                self.epochs_done = epoch + 1
-                final = stop or epoch + 1 == self.config.epochs
-                if final and self.rank.distributed:
-                    self._check_ranks_agree()
-                if self.rank.is_main:
-                    self._end_epoch(epoch, losses, final)
-                if stop:
-                    break
-            if self.rank.is_main and self.config.val_images is not None:
-                self._final_eval()
+            with self.interrupt:
+                self._run_epochs()
         except KeyboardInterrupt:
             interrupted = True
             if self.rank.is_main:
@@ -217,6 +209,21 @@ class _Run:
         return TrainResult(out=self.out, best=self.out / "best", last=self.out / "last",
                            epochs_done=self.epochs_done, metrics=self.metrics,
                            seconds=time.monotonic() - self.started, interrupted=interrupted)
+
+    def _run_epochs(self) -> None:
+        for epoch in range(self.start_epoch, self.config.epochs):
+            losses, stop = self._train_epoch(epoch)
+            self.epochs_done = epoch + 1
+            final = stop or epoch + 1 == self.config.epochs
+            if final and self.rank.distributed:
+                self._check_ranks_agree()
+            if self.rank.is_main:
+                self._end_epoch(epoch, losses, final)
+            self.interrupt.check()
+            if stop:
+                break
+        if self.rank.is_main and self.config.val_images is not None:
+            self._final_eval()
 
     def _train_epoch(self, epoch: int) -> tuple[dict, bool]:
         """One pass over the loader; returns the mean loss parts per task and whether to stop."""
@@ -238,6 +245,7 @@ class _Run:
                     bucket[key] = bucket.get(key, 0.0) + float(value)
             bar.set_postfix(loss=f"{loss_value:.3f}", lr=f"{lr:.2e}")
             self._report(epoch, loss_value)
+            self.interrupt.check()
             if config.max_steps and self.step >= config.max_steps:
                 stop = True
                 break

@@ -1,6 +1,8 @@
 import json
+import time
 
 import cv2
+import pytest
 import torch
 from torch import nn
 
@@ -72,3 +74,22 @@ def test_optimizer_state_round_trip_is_exact(tmp_path):
         for key, value in slots.items():
             assert torch.equal(torch.as_tensor(fresh.state_dict()["state"][index][key]),
                                torch.as_tensor(value))
+
+
+def test_first_ctrl_c_waits_for_the_step_boundary_and_a_second_raises_at_once():
+    import os
+    import signal
+
+    from model.interrupt import StepBoundaryInterrupt
+
+    before = signal.getsignal(signal.SIGINT)
+    stop = StepBoundaryInterrupt()
+    with stop:
+        os.kill(os.getpid(), signal.SIGINT)  # handled: no KeyboardInterrupt here
+        assert stop.requested.is_set()
+        with pytest.raises(KeyboardInterrupt):
+            stop.check()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)  # the handler runs before kill returns
+            time.sleep(1.0)
+    assert signal.getsignal(signal.SIGINT) is before
