@@ -117,10 +117,12 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_
                 page.close()
                 page = context.new_page()
                 record, targets = _open_targets(page, server, store, f"{USER}-{renderer}")
-            clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(CLICKS)])
-            assert len(clicks) == CLICKS
+            order = [targets[i % len(targets)] for i in range(CLICKS)]
+            clicks = ui.time_clicks(page, order)
+            paced = ui.time_clicks(page, order, pause_s=ui.PERSON_PAUSE_S)
+            assert len(clicks) == len(paced) == CLICKS
             medians[renderer] = (statistics.median(clicks) * 1000, min(clicks) * 1000,
-                                 max(clicks) * 1000)
+                                 max(clicks) * 1000, statistics.median(paced) * 1000)
 
         after = retrain.run_status(store.ws)
         assert after.id == before.id and after.status == "running", after
@@ -128,9 +130,10 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_
         assert after.progress["step"] > before.progress["step"], "the run made no progress"
         assert cpu_seconds(after.pid) > cpu_before + 1.0, "the training process sat idle"
         served = server.action_medians(USER)
-        for renderer, (median, low, high) in medians.items():
+        for renderer, (median, low, high, paced_median) in medians.items():
             print(f"\n[ui while training, {renderer}] click -> selection: median {median:.0f} ms "
-                  f"over {CLICKS} clicks (min {low:.0f}, max {high:.0f}; server "
+                  f"over {CLICKS} clicks back to back (min {low:.0f}, max {high:.0f}), "
+                  f"{paced_median:.0f} ms {ui.PERSON_PAUSE_S:g} s apart (server "
                   f"{served.get('click', float('nan')):.1f} ms) on a {record.width}x"
                   f"{record.height} image")
         print(f"run {after.id} went from step {before.progress['step']} to "

@@ -48,7 +48,9 @@ def test_report_click_and_next_image_times(renderer, request, speed_server):
         targets = [(garment_id, screen.to_screen(x, y))
                    for garment_id, (x, y, depth) in clear_points(record).items() if depth >= 4]
         assert len(targets) >= 2
-        clicks = ui.time_clicks(page, [targets[i % len(targets)] for i in range(ROUNDS)])
+        order = [targets[i % len(targets)] for i in range(ROUNDS)]
+        clicks = ui.time_clicks(page, order)
+        paced = ui.time_clicks(page, order, pause_s=ui.PERSON_PAUSE_S)
         moves, drawn = [], []
         shown = image_id
         for _ in range(ROUNDS):
@@ -60,13 +62,15 @@ def test_report_click_and_next_image_times(renderer, request, speed_server):
             ui.wait_photo_drawn(page, texture)
             drawn.append(time.perf_counter() - start)
         served = server.action_medians(user)
-        report = (f"click -> selection: median {statistics.median(clicks) * 1000:.0f} ms "
-                  f"(server {served.get('click', float('nan')):.1f} ms); next image: median "
+        report = (f"click -> selection: median {statistics.median(paced) * 1000:.0f} ms "
+                  f"{ui.PERSON_PAUSE_S:g} s apart, {statistics.median(clicks) * 1000:.0f} ms "
+                  f"back to back (server {served.get('click', float('nan')):.1f} ms); "
+                  f"next image: median "
                   f"{statistics.median(moves) * 1000:.0f} ms, photo drawn "
                   f"{statistics.median(drawn) * 1000:.0f} ms (server "
                   f"{served.get('next_image', float('nan')):.1f} ms), {ROUNDS} rounds each")
         print(f"\n[ui speed, 1280x960, 10 instances, {renderer}] {report}")
-        assert len(clicks) == len(moves) == len(drawn) == ROUNDS
+        assert len(clicks) == len(paced) == len(moves) == len(drawn) == ROUNDS
     finally:
         store.close()
         context.close()

@@ -149,15 +149,24 @@ def wait_text(page: Page, pattern: str, timeout_ms: int = WAIT_MS) -> float:
     return time.perf_counter() - start
 
 
-def time_clicks(page: Page, targets: list[tuple[int, tuple[float, float]]]) -> list[float]:
+# A person looks at what a click selected before the next click; half a second is quick.
+PERSON_PAUSE_S = 0.5
+
+
+def time_clicks(page: Page, targets: list[tuple[int, tuple[float, float]]],
+                pause_s: float = 0.0) -> list[float]:
     """Clicks each (shape id, screen point) in turn; returns the seconds from each click
     until the selection panel names that shape. Where a click would not change the
-    selection (the same shape twice running), Escape clears it first."""
+    selection (the same shape twice running), Escape clears it first. ``pause_s`` is the
+    wait before each click: 0 clicks back to back, while the page may still be drawing the
+    last selection's frames; ``PERSON_PAUSE_S`` clicks at a person's pace."""
     seconds, previous = [], None
     for shape_id, point in targets:
         if shape_id == previous:
             press(page, "Escape")
             wait_text(page, "Click a shape to select it")
+        if pause_s:
+            page.wait_for_timeout(pause_s * 1000)
         start = time.perf_counter()
         page.mouse.click(*point)
         wait_text(page, rf"Shape #{shape_id}\b")
