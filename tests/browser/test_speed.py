@@ -20,6 +20,10 @@ pytestmark = pytest.mark.slow
 ROUNDS = 10
 
 
+def ms(seconds: list[float]) -> str:
+    return f"{statistics.median(seconds) * 1000:.0f} ms"
+
+
 @pytest.fixture(scope="module")
 def speed_server(synth_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("speed")
@@ -51,26 +55,29 @@ def test_report_click_and_next_image_times(renderer, request, speed_server):
         order = [targets[i % len(targets)] for i in range(ROUNDS)]
         clicks = ui.time_clicks(page, order)
         paced = ui.time_clicks(page, order, pause_s=ui.PERSON_PAUSE_S)
-        moves, drawn = [], []
+        moves, drawn, paced_moves, paced_drawn = [], [], [], []
         shown = image_id
-        for _ in range(ROUNDS):
-            texture = ui.photo_texture(page)
-            start = time.perf_counter()
-            ui.press(page, "n")
-            shown = ui.wait_image(page, other_than=shown)
-            moves.append(time.perf_counter() - start)
-            ui.wait_photo_drawn(page, texture)
-            drawn.append(time.perf_counter() - start)
+        for pause_s, named, painted in ((0.0, moves, drawn),
+                                        (ui.PERSON_PAUSE_S, paced_moves, paced_drawn)):
+            for _ in range(ROUNDS):
+                if pause_s:
+                    page.wait_for_timeout(pause_s * 1000)
+                texture = ui.photo_texture(page)
+                start = time.perf_counter()
+                ui.press(page, "n")
+                shown = ui.wait_image(page, other_than=shown)
+                named.append(time.perf_counter() - start)
+                ui.wait_photo_drawn(page, texture)
+                painted.append(time.perf_counter() - start)
         served = server.action_medians(user)
-        report = (f"click -> selection: median {statistics.median(paced) * 1000:.0f} ms "
-                  f"{ui.PERSON_PAUSE_S:g} s apart, {statistics.median(clicks) * 1000:.0f} ms "
-                  f"back to back (server {served.get('click', float('nan')):.1f} ms); "
-                  f"next image: median "
-                  f"{statistics.median(moves) * 1000:.0f} ms, photo drawn "
-                  f"{statistics.median(drawn) * 1000:.0f} ms (server "
+        report = (f"click -> selection: median {ms(paced)} {ui.PERSON_PAUSE_S:g} s apart, "
+                  f"{ms(clicks)} back to back (server {served.get('click', float('nan')):.1f} "
+                  f"ms); next image: panel {ms(paced_moves)} and photo drawn "
+                  f"{ms(paced_drawn)} {ui.PERSON_PAUSE_S:g} s apart, panel {ms(moves)} and "
+                  f"photo {ms(drawn)} back to back (server "
                   f"{served.get('next_image', float('nan')):.1f} ms), {ROUNDS} rounds each")
         print(f"\n[ui speed, 1280x960, 10 instances, {renderer}] {report}")
-        assert len(clicks) == len(paced) == len(moves) == len(drawn) == ROUNDS
+        assert {len(clicks), len(paced), len(moves), len(drawn), len(paced_drawn)} == {ROUNDS}
     finally:
         store.close()
         context.close()
