@@ -133,9 +133,10 @@ class AnnotatorSession:
         if view is None:
             return
         self._pickable = view.shapes_for(self.task)
-        self._id_map = render_id_map(self._pickable, self.canvas.display_for(view))
+        display = self.canvas.display_for(view)
+        self._id_map = render_id_map(self._pickable, display)
         overlay = render_overlay(self._pickable, self.task, self.layout.classes,
-                                 *overlay_frame(self.canvas.display_for(view), self._id_map))
+                                 *overlay_frame(display, self._id_map))
         self.instances.show(view, self.selected_shape)
         self.queue_panel.show_image(view, f"· image #{view.image_id}")
         self.header.content = self._header()

@@ -107,12 +107,15 @@ def playwright_driver():
         yield pw
 
 
-@pytest.fixture(scope="session")
-def browser(playwright_driver):
-    browser = playwright_driver.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS,
-                                                headless=True)
+def _launched(driver, flags: list[str]) -> Iterator:
+    browser = driver.chromium.launch(executable_path=CHROMIUM, args=flags, headless=True)
     yield browser
     browser.close()
+
+
+@pytest.fixture(scope="session")
+def browser(playwright_driver):
+    yield from _launched(playwright_driver, CHROMIUM_FLAGS)
 
 
 # DESIGN section 8's flags make Chromium composite in software and read the whole WebGL
@@ -124,10 +127,7 @@ GL_FLAGS = [flag for flag in CHROMIUM_FLAGS if flag != "--disable-gpu"] + [
 
 @pytest.fixture(scope="session")
 def gl_browser(playwright_driver):
-    browser = playwright_driver.chromium.launch(executable_path=CHROMIUM, args=GL_FLAGS,
-                                                headless=True)
-    yield browser
-    browser.close()
+    yield from _launched(playwright_driver, GL_FLAGS)
 
 
 RENDERERS = {"design-flags": "browser", "swiftshader-gl": "gl_browser"}

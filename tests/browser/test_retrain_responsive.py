@@ -96,14 +96,17 @@ def _open_targets(page, server, store: StoreReader, user: str):
     return record, [(garment_id, screen.to_screen(x, y)) for garment_id, (x, y, _) in points.items()]
 
 
-def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_server):
+def test_clicks_stay_responsive_while_a_run_trains(request, retrain_server):
     """One run; the clicks are timed in DESIGN's browser, then in the SwiftShader-GL one."""
     server, path = retrain_server
     store = StoreReader(path)
-    contexts = [b.new_context(viewport={"width": 1280, "height": 800}) for b in (browser, gl_browser)]
+    contexts = {renderer: request.getfixturevalue(fixture).new_context(
+        viewport={"width": 1280, "height": 800}) for renderer, fixture in RENDERERS.items()}
+    users = {renderer: f"{USER}-{renderer}" for renderer in RENDERERS}
     try:
-        page = contexts[0].new_page()
-        record, targets = _open_targets(page, server, store, USER)
+        first = next(iter(RENDERERS))
+        page = contexts[first].new_page()
+        record, targets = _open_targets(page, server, store, users[first])
         ui.open_folder(page, "Model")
         ui.button(page, "Retrain now").click()
         ui.wait_text(page, r"Retrain run \d+ started")
@@ -112,11 +115,11 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_
         load = os.getloadavg()
 
         medians = {}
-        for renderer, context in zip(RENDERERS, contexts, strict=True):
-            if renderer != "design-flags":
+        for renderer, context in contexts.items():
+            if renderer != first:
                 page.close()
                 page = context.new_page()
-                record, targets = _open_targets(page, server, store, f"{USER}-{renderer}")
+                record, targets = _open_targets(page, server, store, users[renderer])
             order = [targets[i % len(targets)] for i in range(CLICKS)]
             clicks = ui.time_clicks(page, order)
             paced = ui.time_clicks(page, order, pause_s=ui.PERSON_PAUSE_S)
@@ -129,8 +132,8 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_
         assert after.progress["phase"] == "training", after.progress
         assert after.progress["step"] > before.progress["step"], "the run made no progress"
         assert cpu_seconds(after.pid) > cpu_before + 1.0, "the training process sat idle"
-        served = server.action_medians(USER)
         for renderer, (median, low, high, paced_median) in medians.items():
+            served = server.action_medians(users[renderer])
             print(f"\n[ui while training, {renderer}] click -> selection: median {median:.0f} ms "
                   f"over {CLICKS} clicks back to back (min {low:.0f}, max {high:.0f}), "
                   f"{paced_median:.0f} ms {ui.PERSON_PAUSE_S:g} s apart (server "
@@ -142,5 +145,5 @@ def test_clicks_stay_responsive_while_a_run_trains(browser, gl_browser, retrain_
     finally:
         stop_run(store.ws)
         store.close()
-        for context in contexts:
+        for context in contexts.values():
             context.close()
