@@ -34,6 +34,15 @@ def unit_fraction(text: str) -> float:
     return value
 
 
+def count_range(text: str) -> tuple[int, int]:
+    """``LOW-HIGH`` (or one number) as an inclusive (low, high) pair of positive integers."""
+    low, _, high = text.partition("-")
+    first, last = positive_int(low), positive_int(high or low)
+    if last < first:
+        raise argparse.ArgumentTypeError(f"must be LOW-HIGH with LOW <= HIGH, got {text}")
+    return first, last
+
+
 def comma_list(text: str) -> list[str]:
     items = [item.strip() for item in text.split(",") if item.strip()]
     if not items:

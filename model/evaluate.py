@@ -30,6 +30,7 @@ from pycocotools.cocoeval import COCOeval
 from tqdm import tqdm
 
 from model import dataset_folder as df
+from model import occlusion_eval
 from model.data_index import DataWarning, index_dataset, warn_skipped
 from model.errors import TeelabError
 from model.tasks import TaskSpec
@@ -179,7 +180,25 @@ def evaluate_task(gt_doc: dict, pred_doc: dict, iou_types: Sequence[str], split:
     empty = {"map50": 0.0, "map": 0.0, "per_class": {}}
     for iou_type in iou_types:
         out[iou_type] = coco_scores(coco, results[iou_type], iou_type) if gt["images"] else dict(empty)
+    if gt["images"] and occlusion_eval.has_fractions(gt):
+        out["garments"] = _garment_scores(gt, results, iou_types)
     return out
+
+
+def _garment_scores(gt: dict, results: dict[str, list[dict]], iou_types: Sequence[str]) -> dict:
+    """Class-agnostic AP and recall by hidden share (see :mod:`model.occlusion_eval`)."""
+    gt_one, merged = occlusion_eval.agnostic(gt, results)
+    coco = _quiet_coco(gt_one)
+    scores: dict = {}
+    for iou_type in iou_types:
+        full = coco_scores(coco, merged[iou_type], iou_type)
+        scores[iou_type] = {"map50": full["map50"], "map": full["map"]}
+    if "segm" in iou_types:
+        sizes = {img["id"]: (img["height"], img["width"]) for img in gt["images"]}
+        scores["recall_by_occlusion"] = occlusion_eval.recall_by_occlusion(
+            gt, results["segm"], lambda ann: _to_rle(ann["segmentation"], *sizes[ann["image_id"]]))
+        scores["recall_conf"] = occlusion_eval.RECALL_CONF
+    return scores
 
 
 def _iou_types(spec_type: str, gt_doc: dict) -> tuple[str, ...]:

@@ -53,6 +53,21 @@ def _evaluate_weights(args: argparse.Namespace) -> dict:
                           args.split, args.tasks)
 
 
+def _garment_lines(garments: dict | None) -> list[str]:
+    """The class-agnostic garment AP and the recall by hidden share, when the data has them."""
+    if not garments:
+        return []
+    segm, bbox = garments.get("segm", {}), garments.get("bbox", {})
+    lines = [f"  garments (any class): mask AP50 {segm.get('map50', 0):.4f}  AP {segm.get('map', 0):.4f}"
+             f"   box AP50 {bbox.get('map50', 0):.4f}"]
+    recall = garments.get("recall_by_occlusion")
+    if recall:
+        cells = "  ".join(f"{label} % hidden {row['recall']:.3f} ({row['garments']})"
+                          for label, row in recall.items())
+        lines.append(f"  recall at score >= {garments['recall_conf']:g}, IoU 0.5: {cells}")
+    return lines
+
+
 def format_report(report: dict) -> str:
     """The eval result as a text table: one block per task, ``all`` first, then each class."""
     lines = []
@@ -69,5 +84,6 @@ def format_report(report: dict) -> str:
                     scores = scores["per_class"].get(label)
                 cells += ["-", "-"] if scores is None else [f"{scores['map50']:.4f}", f"{scores['map']:.4f}"]
             lines.append(f"  {label:<14}{cells[0]:>11}{cells[1]:>14}{cells[2]:>12}{cells[3]:>15}")
+        lines += _garment_lines(task.get("garments"))
     lines.append(f"fps: {report['fps']:.1f}" if report.get("fps") else "fps: not measured (predictions folder)")
     return "\n".join(lines)

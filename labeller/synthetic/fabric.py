@@ -7,11 +7,12 @@ slightly different shade, no print). A folded-over piece shows the back one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
+from labeller.synthetic.cloth import Patch, PatchSource, photo_face
 from labeller.synthetic.shirt import ShirtShape, shirt_regions, sleeve_polygon
 
 # Common t-shirt colours, BGR.
@@ -35,6 +36,13 @@ class Fabric:
     stripe_duty: float
     print_kind: str | None            # None, "logo", "text", "graphic"
     grain: float                      # weave noise amplitude, grey levels
+    photo: Patch | None = field(default=None, compare=False)  # real cloth instead of a drawn colour
+
+
+# Share of shirts that get real cloth when a texture pool is given.
+PHOTO_SHARE = 0.6
+# A fold shows the garment's inside, which a photo never does: darker than the outside.
+INSIDE_SHADE = 0.82
 
 
 def _jitter(rng: np.random.Generator, colour, amount: float = 12.0) -> tuple[float, float, float]:
@@ -42,8 +50,15 @@ def _jitter(rng: np.random.Generator, colour, amount: float = 12.0) -> tuple[flo
     return (float(c[0]), float(c[1]), float(c[2]))
 
 
-def sample_fabric(rng: np.random.Generator, base=None) -> Fabric:
-    """A random fabric; ``base`` fixes the body colour (same-colour scenes)."""
+def sample_fabric(rng: np.random.Generator, base=None, textures: PatchSource | None = None) -> Fabric:
+    """A random fabric; ``base`` fixes the body colour (same-colour scenes); with ``textures``,
+    :data:`PHOTO_SHARE` of the fabrics are real cloth from a photo."""
+    if textures is not None and base is None and rng.random() < PHOTO_SHARE:
+        patch = textures.sample(rng)
+        colour = tuple(float(v) for v in cv2.mean(patch.rgb)[:3])
+        return Fabric(base=colour, back_shade=float(rng.uniform(0.86, 0.95)) * INSIDE_SHADE, rib=colour,
+                      stripe=None, stripe_period=0.05, stripe_duty=0.5, print_kind=None,
+                      grain=float(rng.uniform(1.0, 3.0)), photo=patch)
     base = _jitter(rng, PALETTE[int(rng.integers(len(PALETTE)))]) if base is None else tuple(base)
     rib = base if rng.random() < 0.75 else _jitter(rng, PALETTE[int(rng.integers(len(PALETTE)))])
     stripe = None
@@ -122,13 +137,17 @@ def fabric_textures(fabric: Fabric, s: ShirtShape, rng: np.random.Generator, nee
     the sprite's shading, which costs one channel instead of six.
     """
     origin, (h, w) = material_box(s)
-    column = np.broadcast_to(np.asarray(fabric.base, np.float32), (h, 3)).copy()
-    if fabric.stripe is not None:
-        period = max(3.0, fabric.stripe_period * s.length)
-        rows = np.arange(h, dtype=np.float32) + origin[1]
-        column[((rows / period) % 1.0) < fabric.stripe_duty] = fabric.stripe
-    front = _widen(column, w)
-    back = _widen(column * fabric.back_shade, w) if need_back else None
+    if fabric.photo is not None:
+        front = photo_face(fabric.photo, (h, w), s.length, rng)
+        back = cv2.convertScaleAbs(front, alpha=fabric.back_shade) if need_back else None
+    else:
+        column = np.broadcast_to(np.asarray(fabric.base, np.float32), (h, 3)).copy()
+        if fabric.stripe is not None:
+            period = max(3.0, fabric.stripe_period * s.length)
+            rows = np.arange(h, dtype=np.float32) + origin[1]
+            column[((rows / period) % 1.0) < fabric.stripe_duty] = fabric.stripe
+        front = _widen(column, w)
+        back = _widen(column * fabric.back_shade, w) if need_back else None
     if fabric.print_kind is not None:
         _draw_print(front, fabric.print_kind, s, origin, fabric, rng)
     rib = np.asarray(fabric.rib, np.float32)

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from labeller.synthetic import shading
+from labeller.synthetic.cloth import PatchSource
 from labeller.synthetic.fabric import PALETTE, Fabric, sample_fabric
 from labeller.synthetic.fold import extent, scale_garment
 from labeller.synthetic.labels import CONVENTIONS, SCENE_KINDS, STATES
@@ -37,6 +38,19 @@ class GarmentLabel:
     on_top: str | None = None
     source: str = "synthetic"
     has_parts: bool = True
+    covered: float = 0.0            # share of the garment's full outline that others hide
+
+
+@dataclass(frozen=True)
+class PileStyle:
+    """How ``pile`` scenes are stacked: how many garments and how much of each may be hidden."""
+
+    counts: tuple[int, int] = (2, 6)  # inclusive range of garments per pile
+    keep: float = 0.15                # each garment below keeps at least this share visible
+    spread: float = 0.22              # how far from the pile's centre garments land, per side
+
+
+DEFAULT_PILE = PileStyle()
 
 
 @dataclass
@@ -56,7 +70,11 @@ class Scene:
 
 
 class ShirtMaker:
-    """Makes synthetic shirt sprites (a :class:`GarmentMaker`)."""
+    """Makes synthetic shirt sprites (a :class:`GarmentMaker`); with ``textures``, many of them
+    in real cloth (scenes that choose the fabric themselves, touching and same-color, keep theirs)."""
+
+    def __init__(self, textures: PatchSource | None = None) -> None:
+        self.textures = textures
 
     def __call__(self, rng: np.random.Generator, length: float, state: str, fabric: Fabric | None = None,
                  fit: float | None = None) -> Sprite:
@@ -71,7 +89,8 @@ class ShirtMaker:
             angle = rng.normal(0.0, 0.3)
         else:
             angle = rng.uniform(-np.pi, np.pi)
-        return render_shirt(garment, state, shape, fabric or sample_fabric(rng), rng, float(angle))
+        fabric = fabric or sample_fabric(rng, textures=self.textures)
+        return render_shirt(garment, state, shape, fabric, rng, float(angle))
 
 
 def _state(rng: np.random.Generator, weights: np.ndarray) -> str:
@@ -118,30 +137,33 @@ def _several(layout: Layout, rng: np.random.Generator, maker: GarmentMaker, firs
                 break
 
 
-def _pile(layout: Layout, rng: np.random.Generator, maker: GarmentMaker, first_state: str) -> None:
-    """2 to 6 shirts dropped near one spot, each leaving the ones below partly visible."""
+def _pile(layout: Layout, rng: np.random.Generator, maker: GarmentMaker, first_state: str,
+          style: PileStyle = DEFAULT_PILE) -> None:
+    """``style.counts`` shirts dropped near one spot, each leaving the ones below partly visible."""
     H, W = layout.shape
     side = min(H, W)
-    count = int(rng.integers(2, 7))
-    length = side * rng.uniform(0.34, 0.46)
+    low, high = style.counts
+    count = int(rng.integers(low, high + 1))
+    # Bigger piles need smaller shirts to leave room for each (a pile of 6 keeps the old size).
+    length = side * rng.uniform(0.34, 0.46) * min(1.0, (6.0 / count) ** 0.3)
     centre = np.array([W / 2.0, H / 2.0]) + rng.uniform(-0.1, 0.1, 2) * side
     for i in range(count):
         state = first_state if i == 0 else _state(rng, PILE_STATE_WEIGHTS)
         sprite = maker(rng, length * rng.uniform(0.85, 1.1), state, None, fit=0.75 * side)
-        spot = place_on_pile(layout, sprite, rng, centre, spread=0.22 * side, keep=0.15)
+        spot = place_on_pile(layout, sprite, rng, centre, spread=style.spread * side, keep=style.keep)
         if spot is not None:
             layout.drop(sprite, *spot)
 
 
 def arrange(kind: str, layout: Layout, rng: np.random.Generator, maker: GarmentMaker,
-            first_state: str) -> None:
+            first_state: str, pile: PileStyle = DEFAULT_PILE) -> None:
     """Drops garments on ``layout`` the way scene ``kind`` wants (side-view excluded)."""
     if kind == "single":
         _single(layout, rng, maker, first_state)
     elif kind in ("gaps", "touching", "same-color"):
         _several(layout, rng, maker, first_state, kind)
     elif kind == "pile":
-        _pile(layout, rng, maker, first_state)
+        _pile(layout, rng, maker, first_state, pile)
     else:
         raise ValueError(f"unknown scene kind {kind!r}; known: {', '.join(SCENE_KINDS)}")
     if not layout.placed:  # never leave an image without a garment
@@ -152,10 +174,11 @@ def _garment_labels(layout: Layout) -> list[GarmentLabel]:
     labels = []
     for placed, visible in zip(layout.placed, layout.visible, strict=True):
         sprite = placed.sprite
-        covered = visible < int(sprite.mask.sum())
-        labels.append(GarmentLabel(state=sprite.state, layer="occluded" if covered else "top",
+        full = int(np.count_nonzero(sprite.mask))
+        labels.append(GarmentLabel(state=sprite.state, layer="occluded" if visible < full else "top",
                                    history=sprite.history, on_top=sprite.on_top, source=sprite.source,
-                                   has_parts=sprite.parts is not None))
+                                   has_parts=sprite.parts is not None,
+                                   covered=round(1.0 - visible / max(1, full), 4)))
     return labels
 
 
@@ -175,11 +198,11 @@ def _lit_layout(layout: Layout, light, side: int) -> np.ndarray:
 
 
 def _side_view(kind: str, rng: np.random.Generator, maker: GarmentMaker, first_state: str, size: int,
-               table_kind: str | None) -> Scene:
+               table_kind: str | None, pile: PileStyle) -> Scene:
     """A perspective view of a table top, with the floor and wall around it."""
     table, table_kind = make_table(rng, size, size, table_kind)
     layout = Layout(table)
-    arrange(str(rng.choice(["single", "gaps", "touching", "pile"])), layout, rng, maker, first_state)
+    arrange(str(rng.choice(["single", "gaps", "touching", "pile"])), layout, rng, maker, first_state, pile)
     light = make_light(rng, size, size)
     plane = shading.tint(layout.rgb, _lit_layout(layout, light, size))
     far, near = rng.uniform(0.1, 0.3) * size, rng.uniform(0.78, 0.93) * size
@@ -216,19 +239,21 @@ def _side_view(kind: str, rng: np.random.Generator, maker: GarmentMaker, first_s
 
 
 def render_scene(kind: str, rng: np.random.Generator, size: int = 640, maker: GarmentMaker | None = None,
-                 first_state: str | None = None, table_kind: str | None = None) -> Scene:
+                 first_state: str | None = None, table_kind: str | None = None,
+                 pile: PileStyle = DEFAULT_PILE) -> Scene:
     """One square scene of ``kind`` (labels.SCENE_KINDS), ``size`` pixels a side.
 
     ``maker`` (a :class:`~labeller.synthetic.sprite.GarmentMaker`) makes each garment (default:
-    synthetic shirts); ``first_state`` fixes the state of the first garment.
+    synthetic shirts); ``first_state`` fixes the state of the first garment; ``pile`` says how
+    ``pile`` scenes are stacked.
     """
     maker = maker or ShirtMaker()
     first_state = first_state or _state(rng, STATE_WEIGHTS)
     if kind == "side-view":
-        return _side_view(kind, rng, maker, first_state, size, table_kind)
+        return _side_view(kind, rng, maker, first_state, size, table_kind, pile)
     table, table_kind = make_table(rng, size, size, table_kind)
     layout = Layout(table)
-    arrange(kind, layout, rng, maker, first_state)
+    arrange(kind, layout, rng, maker, first_state, pile)
     light = make_light(rng, size, size)
     image = shading.expose(layout.rgb, _lit_layout(layout, light, size), light, rng, grain=rng.uniform(2, 6))
     return Scene(kind=kind, image=image, ids=layout.ids, parts=dict(layout.parts),

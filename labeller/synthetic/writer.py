@@ -25,7 +25,7 @@ from labeller.synthetic.labels import (
     schema_classes,
 )
 from labeller.synthetic.polygons import crop_box, mask_box, mask_polygons, smooth_mask
-from labeller.synthetic.scene import Scene, render_scene
+from labeller.synthetic.scene import DEFAULT_PILE, PileStyle, Scene, render_scene
 from labeller.synthetic.sprite import GarmentMaker
 from model.dataset_folder import IMAGES_DIR, coco_document, task_file, write_json_atomic
 from model.errors import TeelabError
@@ -94,12 +94,13 @@ def _shape(mask: np.ndarray, box: tuple[slice, slice]) -> dict | None:
 class DatasetWriter:
     """Collects the three COCO files while images are written one by one."""
 
-    def __init__(self, out: Path, convention: str, info: dict):
+    def __init__(self, out: Path, convention: str, info: dict, split: str | None = None):
         if convention not in CONVENTIONS:
             raise TeelabError(f"parts convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
         self.out = Path(out)
         self.convention = convention
         self.info = info
+        self.split = split  # None: the file-name hash decides (DESIGN section 3)
         self.images: dict[str, list] = {task: [] for task in ("state", "layer", "parts")}
         self.annotations: dict[str, list] = {task: [] for task in ("state", "layer", "parts")}
         self.next_garment = 1
@@ -115,6 +116,8 @@ class DatasetWriter:
         h, w = scene.ids.shape
         entry = {"id": image_id, "file_name": file_name, "width": int(w), "height": int(h),
                  "synth": {"scene": scene.kind, "table": scene.table_kind, "light": scene.light_kind}}
+        if self.split is not None:
+            entry["split"] = self.split
         notes, parts_known = [], True
         boxes = scene.boxes or [label_boxes(scene.ids).get(i + 1) for i in range(len(scene.garments))]
         for index, garment in enumerate(scene.garments):
@@ -126,7 +129,8 @@ class DatasetWriter:
                 continue
             ann_id = self.next_garment
             self.next_garment += 1
-            base = {"id": ann_id, "image_id": image_id, **shape}
+            # How much of the garment others hide: the pile benchmark's recall bins read it.
+            base = {"id": ann_id, "image_id": image_id, **shape, "occluded_fraction": garment.covered}
             state = {**base, "category_id": category_id("state", garment.state),
                      "fold_history": garment.history, "source": garment.source}
             if garment.on_top:
@@ -179,12 +183,14 @@ def prepare_out(out: Path, force: bool) -> None:
 def generate_dataset(out: Path, n: int, seed: int = 0, imgsz: int = 640, scenes: list[str] | None = None,
                      parts_convention: str = "visual", maker: GarmentMaker | None = None, force: bool = False,
                      progress: bool = False, source: str = "synthetic",
-                     on_scene: Callable[[int, Scene], None] | None = None) -> SynthReport:
+                     on_scene: Callable[[int, Scene], None] | None = None,
+                     pile: PileStyle = DEFAULT_PILE, split: str | None = None) -> SynthReport:
     """Writes ``n`` synthetic scenes to the dataset folder ``out``.
 
     ``maker`` replaces the synthetic shirt maker (paste mode passes one that cuts real
-    garments out of a dataset). Scene kinds run in turn through ``scenes``. ``on_scene``,
-    if given, sees every rendered scene (index, scene) before it is written.
+    garments out of a dataset). Scene kinds run in turn through ``scenes``; ``pile`` says how
+    pile scenes are stacked; ``split`` puts every image in that split (default: the name hash).
+    ``on_scene``, if given, sees every rendered scene (index, scene) before it is written.
     """
     scenes = check_scenes(scenes)
     if n < 1:
@@ -193,11 +199,13 @@ def generate_dataset(out: Path, n: int, seed: int = 0, imgsz: int = 640, scenes:
     report = SynthReport(out=Path(out))
     writer = DatasetWriter(out, parts_convention,
                            {"description": "teelab synthetic t-shirt scenes", "generator": "teelab synth",
-                            "seed": int(seed), "imgsz": int(imgsz), "scenes": scenes, "source": source})
+                            "seed": int(seed), "imgsz": int(imgsz), "scenes": scenes, "source": source,
+                            "pile": {"counts": list(pile.counts), "keep": pile.keep, "spread": pile.spread}},
+                           split=split)
     digits = max(6, len(str(n - 1)))
     for index in tqdm(range(n), desc="synth", unit="img", disable=not progress, file=sys.stderr):
         kind, state = plan(index, scenes)
-        scene = render_scene(kind, scene_rng(seed, index), imgsz, maker=maker, first_state=state)
+        scene = render_scene(kind, scene_rng(seed, index), imgsz, maker=maker, first_state=state, pile=pile)
         if on_scene is not None:
             on_scene(index, scene)
         report.skipped.extend(writer.add(scene, f"synth_{index:0{digits}d}.jpg", index + 1))
