@@ -42,6 +42,7 @@ from model.schedule import learning_rate
 from model.train_state import load_optimizer, save_optimizer
 
 Progress = Callable[[dict], None]
+EpochData = Callable[[int], Path]  # epoch -> the dataset folder whose train split that epoch uses
 DEFAULT_LR = {"adamw": 1e-3, "sgd": 0.01}
 
 
@@ -75,6 +76,7 @@ class TrainConfig:
     task_weights: dict[str, float] = field(default_factory=dict)
     parts_convention: str = "visual"
     max_steps: int | None = None  # stop early after this many optimiser steps (tests, DDP check)
+    fresh: str | None = None  # the recipe of a fresh synthetic mix every epoch (recorded only)
 
     @property
     def base_lr(self) -> float:
@@ -136,11 +138,15 @@ def parameter_digest(model: nn.Module) -> str:
     return digest.hexdigest()
 
 
-def train(config: TrainConfig, on_progress: Progress | None = None) -> TrainResult:
+def train(config: TrainConfig, on_progress: Progress | None = None,
+          epoch_data: EpochData | None = None) -> TrainResult:
     """Trains (or fine-tunes) and returns where the checkpoints went.
 
     ``on_progress`` gets ``{"epoch", "epochs", "step", "steps", "loss", "eta_s"}`` after each
     step on the main rank; the retrain job uses it to keep its run row current.
+    ``epoch_data``, if given, names each epoch's training folder (fresh scenes every epoch);
+    validation stays on ``config.data``'s val split. Every epoch's folder must hold as many
+    images as the first, so that the learning-rate schedule holds.
     """
     from model.trainer_parts import Session
 
@@ -154,17 +160,32 @@ def train(config: TrainConfig, on_progress: Progress | None = None) -> TrainResu
     if device.type == "cuda" and rank.distributed:
         device = torch.device("cuda", rank.local_rank)  # one GPU per rank
         torch.cuda.set_device(device)
+    if epoch_data is not None and rank.distributed:
+        raise TeelabError("fresh scenes every epoch (--fresh) are not supported under torchrun")
     try:
-        return _Run(config, Session.open(config, device, rank), on_progress).run()
+        first = epoch_data(_first_epoch(config)) if epoch_data is not None else None
+        session = Session.open(config, device, rank, train_folder=first)
+        return _Run(config, session, on_progress, epoch_data, first).run()
     finally:
         shutdown(rank)
+
+
+def _first_epoch(config: TrainConfig) -> int:
+    """The epoch a run starts at: 0, or the one after the last saved when resuming."""
+    if not config.resume:
+        return 0
+    from model.train_state import saved_epoch
+
+    return saved_epoch(Path(config.out) / "last.optim") + 1
 
 
 class _Run:
     """One call of :func:`train`: the loop's state between epochs."""
 
-    def __init__(self, config: TrainConfig, session, on_progress: Progress | None) -> None:
+    def __init__(self, config: TrainConfig, session, on_progress: Progress | None,
+                 epoch_data: EpochData | None = None, folder: Path | None = None) -> None:
         self.config, self.session, self.on_progress = config, session, on_progress
+        self.epoch_data, self.folder = epoch_data, folder
         self.rank: Rank = session.rank
         self.out = Path(config.out)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -228,6 +249,11 @@ class _Run:
     def _train_epoch(self, epoch: int) -> tuple[dict, bool]:
         """One pass over the loader; returns the mean loss parts per task and whether to stop."""
         config, session = self.config, self.session
+        if self.epoch_data is not None:
+            folder = self.epoch_data(epoch)
+            if folder != self.folder or epoch > 0:  # the same path holds new scenes each epoch
+                session.use_training_folder(folder)
+            self.folder = folder
         session.set_epoch(epoch)
         session.model.train()
         sums: dict[str, dict[str, float]] = {}

@@ -72,3 +72,11 @@ def load_optimizer(optimizer: torch.optim.Optimizer, path: Path,
     if model is not None and weights:
         model.load_state_dict(weights)
     return meta["extra"]
+
+
+def saved_epoch(path: Path) -> int:
+    """The 0-based epoch that the state at ``path`` finished (-1 when there is none)."""
+    json_path = state_paths(path)[1]
+    if not json_path.is_file():
+        return -1
+    return int(json.loads(json_path.read_text()).get("extra", {}).get("epoch", -1))

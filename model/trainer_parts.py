@@ -56,7 +56,9 @@ class Session:
     tasks: list[str]  # the tasks this run trains and validates
 
     @classmethod
-    def open(cls, config, device: torch.device, rank: Rank) -> Session:
+    def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> Session:
+        """``train_folder`` (default: ``config.data``) gives the training split; validation is
+        always ``config.data``'s ``val`` split."""
         present = check_dataset_folder(config.data)
         wanted = config.tasks or present
         missing = [t for t in wanted if t not in present]
@@ -66,9 +68,9 @@ class Session:
         torch.manual_seed(config.seed)
         model, parent = _initial_model(config, wanted)
         specs = [model.specs[name] for name in wanted]
-        train_set = _training_set(config, specs)
+        train_set = _training_set(config, specs, train_folder or config.data)
         if len(train_set) == 0:
-            raise TeelabError(f"{config.data}: no readable training images")
+            raise TeelabError(f"{train_folder or config.data}: no readable training images")
         sampler = (DistributedSampler(train_set, num_replicas=rank.world_size, rank=rank.rank,
                                       seed=config.seed, shuffle=True) if rank.distributed else None)
         per_rank = len(train_set) // rank.world_size if rank.distributed else len(train_set)
@@ -86,6 +88,18 @@ class Session:
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
         return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted))
+
+    def use_training_folder(self, folder: Path) -> None:
+        """Trains on ``folder``'s train split from now on (a fresh mix each epoch; single process)."""
+        if self.sampler is not None:
+            raise TeelabError("fresh scenes every epoch are not supported under torchrun")
+        specs = [self.core.specs[name] for name in self.tasks]
+        train_set = _training_set(self.config, specs, folder)
+        if len(train_set) == 0:
+            raise TeelabError(f"{folder}: no readable training images")
+        self.loader = make_loader(train_set, batch_size=self.loader.batch_size, shuffle=True,
+                                  workers=self.config.workers, seed=self.config.seed,
+                                  drop_last=self.loader.drop_last)
 
     def set_epoch(self, epoch: int) -> None:
         """Re-seeds the shuffle and augmentation for ``epoch``.
@@ -174,13 +188,13 @@ def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | No
     return model, str(config.weights)
 
 
-def _training_set(config, specs: list) -> torch.utils.data.Dataset:
+def _training_set(config, specs: list, folder: Path) -> torch.utils.data.Dataset:
     augment = augment_config(config.augment)
-    full = MultiTaskDataset(config.data, specs, imgsz=config.imgsz, split="train", augment=augment,
+    full = MultiTaskDataset(folder, specs, imgsz=config.imgsz, split="train", augment=augment,
                             seed=config.seed)
     names = {s.name for s in specs}
-    if config.parts_crops and "parts" in names and task_file(config.data, "state").is_file():
-        crops = PartsCropDataset(config.data, specs, imgsz=config.imgsz, split="train",
+    if config.parts_crops and "parts" in names and task_file(folder, "state").is_file():
+        crops = PartsCropDataset(folder, specs, imgsz=config.imgsz, split="train",
                                  augment=augment, seed=config.seed)
         if len(crops):
             return ConcatDataset([full, crops])

@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which half counts as top-half (DESIGN section 2)")
     p.add_argument("--paste-from", type=Path, metavar="WORKSPACE_OR_DATASET",
                    help="build piles from real labelled garments cut out of this dataset folder")
+    p.add_argument("--recipe", type=Path, metavar="RECIPE",
+                   help="write a mix of scene kinds described by a JSON recipe (docs/readme-train.md)")
     p.add_argument("--textures-from", type=Path, metavar="DATASET",
                    help="draw many synthetic shirts in real cloth cut from this dataset folder's garments")
     p.add_argument("--pile-garments", type=count_range, default=None, metavar="LOW-HIGH",
@@ -52,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.preset is not None:
         return _preset(args)
+    if args.recipe is not None:
+        return _recipe(args)
     if args.n is None:
         raise TeelabError("--n N is required (or --preset pile-bench)")
     scenes = check_scenes(args.scenes)
@@ -92,6 +96,20 @@ def _preset(args: argparse.Namespace) -> int:
         raise TeelabError(f"--preset {args.preset} fixes the data; drop {', '.join(given)}")
     prepare_out(args.out, args.force)
     return _finish(args, write_pile_benchmark(args.out, force=args.force, progress=True))
+
+
+def _recipe(args: argparse.Namespace) -> int:
+    from labeller.synthetic.recipe import load_recipe, write_mix
+
+    given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes), ("--paste-from", args.paste_from),
+                                      ("--textures-from", args.textures_from),
+                                      ("--pile-garments", args.pile_garments), ("--pile-keep", args.pile_keep))
+             if value is not None]
+    if given:
+        raise TeelabError(f"--recipe says what to draw; drop {', '.join(given)}")
+    imgsz = args.imgsz if args.imgsz != 640 else None
+    recipe = load_recipe(args.recipe, imgsz=imgsz)
+    return _finish(args, write_mix(args.out, recipe, args.seed, force=args.force, progress=True))
 
 
 def _finish(args: argparse.Namespace, report) -> int:

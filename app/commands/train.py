@@ -48,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="augmentation strength (light: small shifts and colour changes only)")
     p.add_argument("--no-parts-crops", dest="parts_crops", action="store_false",
                    help="train parts on full images only, without the per-garment crops")
+    p.add_argument("--fresh", type=Path, metavar="RECIPE",
+                   help="train on a fresh synthetic mix every epoch (a JSON recipe, see "
+                        "docs/readme-train.md); --data then gives only the fixed val split")
     p.add_argument("--val-every", type=positive_int, default=1, metavar="N",
                    help="validate every N epochs (and after the last)")
     p.add_argument("--val-images", type=non_negative_int, default=64, metavar="N",
@@ -77,7 +80,8 @@ def config_from_args(args: argparse.Namespace, data: Path, out: Path):
         optimizer=args.optimizer, schedule=args.schedule, workers=args.workers, seed=args.seed,
         weights=args.weights, resume=args.resume, device=args.device, augment=args.augment,
         parts_crops=args.parts_crops, val_every=args.val_every,
-        val_images=args.val_images or None, threads=args.threads, max_steps=args.max_steps)
+        val_images=args.val_images or None, threads=args.threads, max_steps=args.max_steps,
+        fresh=str(args.fresh) if getattr(args, "fresh", None) else None)
 
 
 def default_run_folder(root: Path) -> Path:
@@ -96,6 +100,8 @@ def is_main_process() -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.workspace is not None and args.fresh is not None:
+        raise TeelabError("--fresh trains on synthetic scenes; it does not go with --workspace")
     if args.workspace is not None:
         from app.retrain_job import train_workspace
 
@@ -110,8 +116,14 @@ def run(args: argparse.Namespace) -> int:
     from model.train import train
 
     out = args.out or default_run_folder(Path("runs"))
+    epoch_data = None
+    if args.fresh is not None:
+        from labeller.synthetic.recipe import FreshScenes, load_recipe
+
+        recipe = load_recipe(args.fresh, imgsz=args.imgsz)
+        epoch_data = FreshScenes(recipe, Path(out) / "fresh", seed=args.seed).folder_for
     with data_warnings_on_stderr():
-        result = train(config_from_args(args, args.data, out))
+        result = train(config_from_args(args, args.data, out), epoch_data=epoch_data)
     summary = {"out": str(result.out), "best": str(result.best), "last": str(result.last),
                "epochs": result.epochs_done, "seconds": round(result.seconds, 1),
                "interrupted": result.interrupted, "metrics": result.metrics}
