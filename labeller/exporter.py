@@ -141,13 +141,15 @@ def _images(ws: Workspace, ids: list[int]):
 
 def export_store(ws: Workspace, out: Path, fmt: str = "coco", reviewed_only: bool = False,
                  force: bool = False, image_ids: Sequence[int] | None = None,
-                 link_media: bool = False) -> ExportReport:
+                 link_media: bool = False, yolo_absolute_path: bool = False) -> ExportReport:
     """Writes the store (or the images ``image_ids``) to ``out``.
 
     With ``reviewed_only``, a task that still has a proposal nobody reviewed on an image is
     written ``"labelled": false`` there: the missing proposal may be a real garment, so the
     image must not teach its absence. ``link_media`` hard-links the (immutable,
     content-named) media files instead of copying them, where the file system allows.
+    ``yolo_absolute_path`` writes each data.yaml's folder as an absolute ``path``, for a
+    YAML that will be moved away from its images; without it there is no ``path`` key.
     """
     out = Path(out)
     if fmt not in ("coco", "yolo"):
@@ -209,7 +211,8 @@ def export_store(ws: Workspace, out: Path, fmt: str = "coco", reviewed_only: boo
             needed = sorted(splits | {"train", "val"})
             for split in needed:
                 (folder / "images" / split).mkdir(parents=True, exist_ok=True)
-            (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed),
+            root = folder.resolve() if yolo_absolute_path else None
+            (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed, root),
                                               encoding="utf-8")
     dsf.write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
     return report

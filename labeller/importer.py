@@ -4,7 +4,9 @@ folder into the store.
 Each image lands whole or not at all: its file is checked (header, size, a full decode),
 its annotations are checked against it, and then the image, its shapes and its labels are
 written in one transaction. A bad item is reported by file and reason and the rest goes
-in; nothing already stored changes. Duplicates by content are skipped and reported.
+in; nothing already stored changes. Duplicates by content are skipped and reported,
+except that a YOLO folder's labels are added to an image the store holds without them
+(``labeller.yolo_attach``), so one export's task folders import into one workspace.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from sqlalchemy import select
 from tqdm import tqdm
 
 from db.models import Image, ImageTask
-from labeller import geometry, media, yolo
+from labeller import geometry, media, yolo, yolo_attach
 from labeller.coco_reader import (
     CocoTask,
     ImageLabels,
@@ -27,6 +29,7 @@ from labeller.coco_reader import (
     read_task_files,
     shapes_for_image,
 )
+from labeller.schema import TaskDef
 from labeller.shapes import new_label, new_shape, utcnow
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
@@ -39,13 +42,15 @@ Builder = Callable[[int, int], ImageLabels]
 @dataclass
 class ImportReport:
     added: list[str] = field(default_factory=list)
+    attached: list[str] = field(default_factory=list)  # stored images that gained labels
     skipped: list[tuple[str, str]] = field(default_factory=list)
     refused: list[tuple[str, str]] = field(default_factory=list)
     annotations: Counter = field(default_factory=Counter)
     image_ids: list[int] = field(default_factory=list)
 
     def to_json(self) -> dict:
-        return {"added": len(self.added), "skipped": len(self.skipped),
+        return {"added": len(self.added), "attached": len(self.attached),
+                "skipped": len(self.skipped),
                 "refused": len(self.refused), "annotations": dict(self.annotations),
                 "skipped_items": [{"file": f, "reason": r} for f, r in self.skipped],
                 "refused_items": [{"file": f, "reason": r} for f, r in self.refused]}
@@ -57,6 +62,9 @@ class _Item:
     file_name: str
     split: str | None
     build: Builder
+    # Where set (YOLO), decides what becomes of the labels given the stored image with the
+    # same content (None: no such image): ``(outcome, reason)``, or None to store a new one.
+    place: Callable[[int | None, ImageLabels], tuple[str, str] | None] | None = None
 
 
 def detect_format(src: Path) -> str:
@@ -141,29 +149,45 @@ def _dataset_items(ws: Workspace, src: Path, report: ImportReport) -> list[_Item
 
 def _yolo_items(ws: Workspace, src: Path, task: str | None, report: ImportReport) -> list[_Item]:
     yaml_path = src / "data.yaml"
-    names = yolo.parse_data_yaml(yaml_path.read_text(encoding="utf-8"), str(yaml_path))["names"]
+    data = yolo.read_data_yaml(yaml_path)
+    names = data["names"]
     if task is None:
         matches = [t.name for t in ws.schema.tasks if set(names) <= set(t.classes)]
         if len(matches) != 1:
             raise TeelabError(f"{yaml_path}: say which task its classes belong to with --task")
         task = matches[0]
     spec = ws.schema.task(task)
-    if not spec.owns_shapes:
-        raise TeelabError(f"task {task} labels {spec.shapes} shapes; import it in a dataset "
-                          "folder, where its annotations share ids with them")
     unknown = [n for n in names if n not in spec.classes]
     class_map = {i: spec.classes.index(n) for i, n in enumerate(names) if n in spec.classes}
     items = []
-    for split, folder in yolo.split_folders(yaml_path).items():
-        if not folder.is_dir():
-            report.refused.append((str(folder.relative_to(src)), "split folder missing"))
-            continue
-        for path in _image_files(folder):
-            if path.suffix.lower() not in yolo.IMAGE_SUFFIXES:
+    for split, folders in yolo.split_folders(yaml_path, data).items():
+        for folder in folders:
+            if not folder.is_dir():
+                reason = ("an image list file; name a folder of images instead"
+                          if folder.is_file() else "split folder missing")
+                report.refused.append((_relative(folder, src), reason))
                 continue
-            items.append(_Item(path, path.relative_to(folder).as_posix(), split,
-                               _yolo_builder(path, spec.name, names, class_map, unknown)))
+            for path in _image_files(folder):
+                if path.suffix.lower() not in yolo.IMAGE_SUFFIXES:
+                    continue
+                items.append(_Item(path, path.relative_to(folder).as_posix(), split,
+                                   _yolo_builder(path, spec.name, names, class_map, unknown),
+                                   _yolo_placer(ws, spec)))
     return items
+
+
+def _relative(path: Path, src: Path) -> str:
+    root = src.resolve()
+    return path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
+
+
+def _yolo_placer(ws: Workspace, spec: TaskDef):
+    def place(stored_id: int | None, labels: ImageLabels) -> tuple[str, str] | None:
+        if stored_id is not None:
+            return yolo_attach.attach(ws, stored_id, spec, labels)
+        reason = yolo_attach.needs_stored_shapes(spec, labels)
+        return ("refused", reason) if reason else None
+    return place
 
 
 def _yolo_builder(path: Path, task: str, names: list[str], class_map: dict[int, int],
@@ -208,9 +232,20 @@ def _land(ws: Workspace, item: _Item, report: ImportReport, seen: dict[str, str]
         report.skipped.append((item.file_name, f"duplicate of {seen[sha]} in this import"))
         return
     with ws.session() as session:
-        stored = session.scalar(select(Image.file_name).where(Image.sha256 == sha))
-    if stored is not None:
-        report.skipped.append((item.file_name, f"duplicate of stored image {stored}"))
+        stored = session.execute(select(Image.id, Image.file_name)
+                                 .where(Image.sha256 == sha)).first()
+    outcome = item.place(stored.id if stored else None, labels) if item.place else None
+    if outcome is None and stored is not None:
+        outcome = ("skipped", f"duplicate of stored image {stored.file_name}")
+    if outcome is not None:
+        kind, reason = outcome
+        if kind == "attached":
+            seen[sha] = item.file_name
+            report.attached.append(item.file_name)
+            _count(report, labels)
+        else:
+            (report.skipped if kind == "skipped" else report.refused).append(
+                (item.file_name, reason))
         return
     name = media.media_name(sha, fmt)
     written = media.write_media(ws.media_dir, name, data)
@@ -223,6 +258,10 @@ def _land(ws: Workspace, item: _Item, report: ImportReport, seen: dict[str, str]
     seen[sha] = item.file_name
     report.added.append(item.file_name)
     report.image_ids.append(image_id)
+    _count(report, labels)
+
+
+def _count(report: ImportReport, labels: ImageLabels) -> None:
     for shape in labels.shapes:
         report.annotations[shape.task] += 1
         for task in shape.labels:

@@ -1,79 +1,90 @@
 """YOLO-seg folders: ``data.yaml`` with ``names`` and split folders, ``labels/`` beside
 ``images/``, one ``class x1 y1 x2 y2 ...`` line per instance in 0..1 coordinates.
 
-``data.yaml`` is read with a small parser for the keys Ultralytics writes (``path``,
-``train``, ``val``, ``test``, ``names`` as a list or a mapping, ``nc``); nothing else in
-the project needs YAML.
+``data.yaml`` is read and written with PyYAML's safe loader and dumper, as Ultralytics
+reads it, so a class name such as ``yes``, ``null``, ``1`` or ``a: b`` stays a string.
 """
 
 from __future__ import annotations
 
-import ast
 import math
 from pathlib import Path
+
+import yaml
 
 from model.errors import TeelabError
 
 SPLIT_KEYS = ("train", "val", "test")
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}
+# A data.yaml is a few lines; anything this big is not one.
+MAX_YAML_BYTES = 1 << 20
 
 
-def _scalar(text: str):
-    text = text.strip()
-    if not text:
-        return None
-    if text[0] in "'\"[":
-        try:
-            return ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            pass
-        if text[0] == "[" and text.endswith("]"):
-            return [_scalar(item) for item in text[1:-1].split(",") if item.strip()]
-    if text.lstrip("-").isdigit():
-        return int(text)
-    return text
-
-
-def parse_data_yaml(text: str, where: str = "data.yaml") -> dict:
-    """The top-level keys; ``names`` becomes a list of class names in index order."""
-    data: dict = {}
-    key = None
-    for raw in text.splitlines():
-        line = raw.split(" #")[0].rstrip() if not raw.lstrip().startswith("#") else ""
-        if not line.strip():
-            continue
-        if not line[0].isspace():
-            if ":" not in line:
-                raise TeelabError(f"{where}: cannot read line {raw!r}")
-            key, value = line.split(":", 1)
-            key = key.strip()
-            data[key] = _scalar(value)
-            continue
-        item = line.strip()
-        if key is None:
-            raise TeelabError(f"{where}: indented line before any key: {raw!r}")
-        if item.startswith("- "):
-            data[key] = (data[key] or []) + [_scalar(item[2:])]
-        elif ":" in item:
-            sub, value = item.split(":", 1)
-            data[key] = data[key] or {}
-            if not isinstance(data[key], dict):
-                raise TeelabError(f"{where}: key {key} mixes a value and a mapping")
-            data[key][_scalar(sub)] = _scalar(value)
-    names = data.get("names")
-    if isinstance(names, dict):
-        if sorted(names) != list(range(len(names))):
-            raise TeelabError(f"{where}: names must be numbered 0..n-1")
-        names = [names[i] for i in range(len(names))]
-    if not isinstance(names, list) or not names:
-        raise TeelabError(f"{where}: no class names (names:)")
-    data["names"] = [str(n) for n in names]
+def read_data_yaml(path: Path) -> dict:
+    """The file's top-level mapping; ``names`` becomes a list of class names in index order."""
+    path = Path(path)
+    if not path.is_file():
+        raise TeelabError(f"{path}: not a regular file")
+    if path.stat().st_size > MAX_YAML_BYTES:
+        raise TeelabError(f"{path}: over {MAX_YAML_BYTES // 1024} KiB, not a data.yaml")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise TeelabError(f"{path}: not UTF-8 text") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise TeelabError(f"{path}: malformed YAML{where}") from None
+    if not isinstance(data, dict):
+        raise TeelabError(f"{path}: a data.yaml holds one mapping (train:, val:, names:)")
+    data["names"] = class_names(data, str(path))
     return data
 
 
-def split_folders(yaml_path: Path) -> dict[str, Path]:
-    """The image folder of each split that ``data.yaml`` names."""
-    data = parse_data_yaml(yaml_path.read_text(encoding="utf-8"), str(yaml_path))
+def class_names(data: dict, where: str) -> list[str]:
+    """``names`` as a list or as an ``{index: name}`` mapping, checked against ``nc``."""
+    names = data.get("names")
+    if isinstance(names, dict):
+        try:
+            numbered = {int(k): v for k, v in names.items()}
+        except (TypeError, ValueError):
+            raise TeelabError(f"{where}: names must be numbered 0..n-1") from None
+        if sorted(numbered) != list(range(len(numbered))):
+            raise TeelabError(f"{where}: names must be numbered 0..n-1")
+        names = [numbered[i] for i in range(len(numbered))]
+    if not isinstance(names, list) or not names:
+        raise TeelabError(f"{where}: no class names (names:)")
+    if any(n is None or isinstance(n, dict | list) or str(n) == "" for n in names):
+        raise TeelabError(f"{where}: every class name must be a non-empty string")
+    nc = data.get("nc")
+    if nc is not None and nc != len(names):
+        raise TeelabError(f"{where}: nc is {nc} but names lists {len(names)} classes")
+    return [str(n) for n in names]
+
+
+def _split_folder(home: Path, root: Path, value, where: str) -> Path:
+    """One split entry resolved under ``root``. As Ultralytics does, an entry starting with
+    ``../`` that does not exist is tried again without it, which is how Roboflow's layout
+    (``data.yaml`` at the root with ``train: ../train/images``) loads. Only a folder
+    inside ``home`` is ever read: an existing one there wins, and an entry that only
+    exists outside it is refused by name."""
+    if not isinstance(value, str):
+        raise TeelabError(f"{where}: a split must name a folder, got {value!r}")
+    candidates = [(root / value).resolve()]
+    if value.startswith("../"):
+        candidates.append((root / value[3:]).resolve())
+    inside = [c for c in candidates if c.is_relative_to(home)]
+    found = next((c for c in inside if c.exists()), None)
+    if found is not None:
+        return found
+    if inside and not any(c.exists() for c in candidates if c not in inside):
+        return inside[0]  # missing: the caller names it
+    raise TeelabError(f"{where}: folder {value!r} lies outside the folder")
+
+
+def split_folders(yaml_path: Path, data: dict | None = None) -> dict[str, list[Path]]:
+    """The image folders of each split that ``data.yaml`` names (a folder or a list)."""
+    data = read_data_yaml(yaml_path) if data is None else data
     home = yaml_path.parent.resolve()
     root = home
     if data.get("path"):
@@ -86,11 +97,10 @@ def split_folders(yaml_path: Path) -> dict[str, Path]:
     folders = {}
     for split in SPLIT_KEYS:
         value = data.get(split)
-        if isinstance(value, str):
-            folder = (root / value).resolve()
-            if not folder.is_relative_to(home):
-                raise TeelabError(f"{yaml_path}: {split} folder {value!r} lies outside the folder")
-            folders[split] = folder
+        if not value:  # ``test:`` left empty, as Ultralytics' own files do
+            continue
+        values = value if isinstance(value, list) else [value]
+        folders[split] = [_split_folder(home, root, v, f"{yaml_path}: {split}") for v in values]
     if not folders:
         raise TeelabError(f"{yaml_path}: names no train, val or test folder")
     return folders
@@ -161,8 +171,13 @@ def label_line(class_index: int, rings: list[list[float]], width: int, height: i
     return f"{class_index} {' '.join(coords)}"
 
 
-def data_yaml(names: list[str], splits: list[str]) -> str:
-    lines = ["# written by teelab export", "path: .",
-             *(f"{split}: images/{split}" for split in splits), f"nc: {len(names)}", "names:"]
-    lines += [f"  {i}: {name}" for i, name in enumerate(names)]
-    return "\n".join(lines) + "\n"
+def data_yaml(names: list[str], splits: list[str], root: Path | None = None) -> str:
+    """An Ultralytics data.yaml. Without ``root`` it has no ``path`` key, so Ultralytics
+    takes the YAML's own folder as the root, from any working directory (a relative
+    ``path`` would be read from the working directory)."""
+    data: dict = {"path": str(root)} if root is not None else {}
+    data.update({split: f"images/{split}" for split in splits})
+    data["nc"] = len(names)
+    data["names"] = dict(enumerate(names))
+    return "# written by teelab export\n" + yaml.safe_dump(data, sort_keys=False,
+                                                          allow_unicode=True)

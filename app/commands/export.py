@@ -14,6 +14,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reviewed-only", action="store_true",
                    help="keep only labels a person accepted or edited")
     p.add_argument("--force", action="store_true", help="write into a non-empty OUT")
+    p.add_argument("--yolo-absolute-path", action="store_true",
+                   help="give each data.yaml an absolute path: key (by default it has none, "
+                        "so Ultralytics reads it from any working directory)")
     p.add_argument("--json", action="store_true", help="print counts as JSON")
 
 
@@ -23,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
 
     with Workspace.open(args.workspace, args.db) as ws:
         report = export_store(ws, args.out, args.format, reviewed_only=args.reviewed_only,
-                              force=args.force)
+                              force=args.force, yolo_absolute_path=args.yolo_absolute_path)
     if args.json:
         print(json.dumps(report.to_json(), indent=2))
     else:

@@ -1,11 +1,17 @@
 """``teelab import``: add images or labelled datasets to the store."""
 
+from __future__ import annotations
+
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.commands.workspace_args import add_workspace_arguments
 from model.errors import TeelabError
+
+if TYPE_CHECKING:
+    from labeller.importer import ImportReport
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,10 +41,23 @@ def run(args: argparse.Namespace) -> int:
         for name, reason in report.refused:
             print(f"refused  {name}: {reason}")
         counts = ", ".join(f"{n} {task}" for task, n in sorted(report.annotations.items()))
-        print(f"imported {len(report.added)} images ({counts or 'no annotations'}) into "
-              f"{args.workspace}; skipped {len(report.skipped)}, refused {len(report.refused)}")
+        attached = (f", labels added to {len(report.attached)} stored images"
+                    if report.attached else "")
+        print(f"imported {len(report.added)} images{attached} ({counts or 'no annotations'}) "
+              f"into {args.workspace}; skipped {len(report.skipped)}, "
+              f"refused {len(report.refused)}")
+        if not report.added and not report.attached:
+            print(f"nothing added to {args.workspace}: {_why_nothing(report)}")
     if report.refused:
         first_name, first_reason = report.refused[0]
         more = f" and {len(report.refused) - 1} more" if len(report.refused) > 1 else ""
         raise TeelabError(f"refused {first_name} ({first_reason}){more}; the rest was imported")
     return 0
+
+
+def _why_nothing(report: ImportReport) -> str:
+    if report.skipped and not report.refused:
+        return "every image found is in the store already (see skipped above)"
+    if report.refused:
+        return "every image found was refused (see above)"
+    return "no jpg or png images found"
