@@ -58,7 +58,7 @@ def attach(ws: Workspace, image_id: int, task: TaskDef, labels: ImageLabels) -> 
         if image is None:
             return "refused", "its image left the store during the import"
         if not claimed:
-            return "refused", f"{image.file_name} in the store is held by {image.locked_by}"
+            return "refused", f"held by {image.locked_by} in the store; import it again later"
         records = shape_records(load_shapes(session, image_id), ws.catalog,
                                 model_version_names(session))
         live = [s for s in records if not s.rejected]
@@ -67,7 +67,7 @@ def attach(ws: Workspace, image_id: int, task: TaskDef, labels: ImageLabels) -> 
                      if s.task_id == ws.catalog.task_ids[task.name]), None)
         if stored or (flag is not None and flag.labelled):
             session.rollback()
-            return _compare(task, stored, labels.shapes, image.file_name)
+            return _compare(task, stored, labels.shapes)
         targets, problems = _targets(ws, task, live, labels.shapes)
         if problems:
             session.rollback()
@@ -116,16 +116,15 @@ def _pairs(a: list, b: list, rings_a, rings_b) -> dict[int, int]:
     return matched
 
 
-def _compare(task: TaskDef, stored: list[tuple[int, list]], pending: list[PendingShape],
-             file_name: str) -> tuple[str, str]:
+def _compare(task: TaskDef, stored: list[tuple[int, list]],
+             pending: list[PendingShape]) -> tuple[str, str]:
     matched = _pairs(pending, stored, lambda p: p.rings, lambda s: s[1])
     same = (len(stored) == len(pending) == len(matched)
             and all(pending[i].class_index == stored[j][0] for i, j in matched.items()))
     if same:
-        return "skipped", f"{file_name} is in the store with these {task.name} labels already"
-    return "refused", (f"{file_name} in the store already has other {task.name} labels "
-                       f"({len(stored)} there, {len(pending)} in this file); change them "
-                       "in the UI or remove the image first")
+        return "skipped", f"in the store with these {task.name} labels already"
+    return "refused", (f"the store already has other {task.name} labels on it ({len(stored)} "
+                       f"there, {len(pending)} in this file); change them in the UI instead")
 
 
 def _targets(ws: Workspace, task: TaskDef, live: list[ShapeRecord],

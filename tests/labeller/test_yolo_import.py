@@ -12,6 +12,7 @@ import pytest
 from labeller import geometry
 from labeller.exporter import export_store
 from labeller.importer import import_source
+from labeller.locks import lock_image
 from labeller.records import image_ids, load_image
 from labeller.workspace import Workspace
 from labeller.yolo import read_data_yaml, split_folders
@@ -144,6 +145,24 @@ def test_inline_names_and_list_valued_splits(workspace, tmp_path):  # noqa: F811
     (root / "data.yaml").write_text("train: [images/part1, images/gone]\nnames: [flat, strip]\n")
     again = import_source(workspace, root)
     assert again.refused == [("images/gone", "split folder missing")]
+
+
+def test_yolo_labels_land_on_bare_images_already_stored(workspace, tmp_path):  # noqa: F811
+    root = tmp_path / "y"
+    for k, name in enumerate(("a.png", "b.png")):
+        _labelled_image(root / "images/train", name, 40 + 50 * k)
+    (root / "data.yaml").write_text("train: images/train\nnames: [flat, strip]\n")
+    bare = import_source(workspace, root / "images/train", "images")
+    first, second = bare.image_ids
+    versions = {i: load_image(workspace, i).version for i in bare.image_ids}
+    lock_image(workspace, "ann", second)
+    report = import_source(workspace, root)
+    assert report.attached == ["a.png"] and not report.added
+    assert report.refused == [("b.png", "held by ann in the store; import it again later")]
+    _assert_labels(workspace, "a.png")
+    assert load_image(workspace, first).version > versions[first]  # an open editor goes stale
+    held = load_image(workspace, second)
+    assert held.shapes == [] and held.version == versions[second]
 
 
 # -- three task folders of one export into one workspace ---------------------------------
