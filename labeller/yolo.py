@@ -35,6 +35,8 @@ def read_data_yaml(path: Path) -> dict:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise TeelabError(f"{path}: malformed YAML{where}") from None
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise TeelabError(f"{path}: nested too deeply to be a data.yaml") from None
     if not isinstance(data, dict):
         raise TeelabError(f"{path}: a data.yaml holds one mapping (train:, val:, names:)")
     data["names"] = class_names(data, str(path))
@@ -57,7 +59,7 @@ def class_names(data: dict, where: str) -> list[str]:
     if any(n is None or isinstance(n, dict | list) or str(n) == "" for n in names):
         raise TeelabError(f"{where}: every class name must be a non-empty string")
     nc = data.get("nc")
-    if nc is not None and nc != len(names):
+    if nc is not None and str(nc) != str(len(names)):
         raise TeelabError(f"{where}: nc is {nc} but names lists {len(names)} classes")
     return [str(n) for n in names]
 
