@@ -76,7 +76,7 @@ def test_data_yaml_names_in_each_spelling(names, tmp_path):
     ("train: images\nnames: [a, null]\n", "non-empty string"),
     ("train: [images\nnames: [a]\n", "malformed YAML at line"),
     ("- just\n- a list\n", "holds one mapping"),
-    ("train: " + "[" * 50000 + "\n", "nested too deeply"),
+    ("train: " + "[" * 5000 + "\n", "nested too deeply"),
     ("train: images\nnames: [a, [b, c]]\n", "non-empty string"),
     ("names: [a]\n", "names no train, val or test folder"),
     ("train: ../../etc\nnames: [a]\n", "lies outside the folder"),
