@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="garments per pile scene (default 2-6)")
     p.add_argument("--pile-keep", type=unit_fraction, default=None, metavar="F",
                    help="each garment in a pile keeps at least this share visible (default 0.15)")
+    p.add_argument("--camera", action="store_true",
+                   help="add a real camera's white balance, blur, sensor noise and JPEG compression")
     p.add_argument("--preview", type=Path, metavar="PNG", help="also write a contact sheet")
     p.add_argument("--force", action="store_true", help="write into a non-empty OUT")
     p.add_argument("--json", action="store_true", help="print counts as JSON")
@@ -61,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     scenes = check_scenes(args.scenes)
     prepare_out(args.out, args.force)
     pile = PileStyle(counts=args.pile_garments or DEFAULT_PILE.counts,
-                     keep=DEFAULT_PILE.keep if args.pile_keep is None else args.pile_keep)
+                     keep=DEFAULT_PILE.keep if args.pile_keep is None else args.pile_keep,
+                     camera=args.camera)
     pool = None
     if args.textures_from is not None:
         from labeller.synthetic.scene import ShirtMaker
@@ -91,7 +94,8 @@ def _preset(args: argparse.Namespace) -> int:
     given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes),
                                       ("--textures-from", args.textures_from),
                                       ("--paste-from", args.paste_from), ("--pile-garments", args.pile_garments),
-                                      ("--pile-keep", args.pile_keep)) if value is not None]
+                                      ("--pile-keep", args.pile_keep),
+                                      ("--camera", args.camera or None)) if value is not None]
     if given:
         raise TeelabError(f"--preset {args.preset} fixes the data; drop {', '.join(given)}")
     prepare_out(args.out, args.force)
@@ -103,7 +107,8 @@ def _recipe(args: argparse.Namespace) -> int:
 
     given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes), ("--paste-from", args.paste_from),
                                       ("--textures-from", args.textures_from),
-                                      ("--pile-garments", args.pile_garments), ("--pile-keep", args.pile_keep))
+                                      ("--pile-garments", args.pile_garments), ("--pile-keep", args.pile_keep),
+                                      ("--camera", args.camera or None))
              if value is not None]
     if given:
         raise TeelabError(f"--recipe says what to draw; drop {', '.join(given)}")

@@ -8,8 +8,7 @@ A recipe is a JSON file::
                {"n": 300, "textures_from": "/tmp/cc0-paste"}]}
 
 Each part is what one ``teelab synth`` call would make (``scenes``, ``paste_from``,
-``textures_from``, ``pile_garments``, ``pile_keep``, ``parts_convention`` as its options
-say). :func:`write_mix` writes all parts into one dataset folder; the images of part ``k``
+``textures_from``, ``pile_garments``, ``pile_keep``, ``camera`` as its options say). :func:`write_mix` writes all parts into one dataset folder; the images of part ``k``
 are ``mix{k}_{i}.jpg``. ``teelab synth OUT --recipe R`` writes one fixed mix, and
 ``teelab train --fresh R`` a new one every epoch (:class:`FreshScenes`), so that training
 never sees the same scene twice.
@@ -40,7 +39,7 @@ from labeller.synthetic.writer import (
 )
 from model.errors import TeelabError
 
-PART_KEYS = {"n", "scenes", "paste_from", "textures_from", "pile_garments", "pile_keep"}
+PART_KEYS = {"n", "scenes", "paste_from", "textures_from", "pile_garments", "pile_keep", "camera"}
 
 
 @dataclass(frozen=True)
@@ -89,8 +88,12 @@ def _part(raw: dict, where: str, base: Path) -> MixPart:
     if scenes is not None and (not isinstance(scenes, list) or not all(isinstance(s, str) for s in scenes)):
         raise TeelabError(f"{where}: scenes must be a list of scene kinds, got {scenes!r}")
     default = ["pile"] if source == "paste" else None
+    camera = raw.get("camera", False)
+    if not isinstance(camera, bool):
+        raise TeelabError(f"{where}: camera must be true or false, got {camera!r}")
     return MixPart(n=n, scenes=tuple(check_scenes(scenes or default)), maker=maker,
-                   pile=PileStyle(counts=(counts[0], counts[1]), keep=float(keep)), source=source)
+                   pile=PileStyle(counts=(counts[0], counts[1]), keep=float(keep), camera=camera),
+                   source=source)
 
 
 def load_recipe(path: Path, imgsz: int | None = None) -> Recipe:

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from labeller.synthetic import shading
+from labeller.synthetic.camera import camera_effects
 from labeller.synthetic.cloth import PatchSource
 from labeller.synthetic.fabric import PALETTE, Fabric, sample_fabric
 from labeller.synthetic.fold import extent, scale_garment
@@ -43,11 +44,13 @@ class GarmentLabel:
 
 @dataclass(frozen=True)
 class PileStyle:
-    """How ``pile`` scenes are stacked: how many garments and how much of each may be hidden."""
+    """How scenes are made beyond their kind: how ``pile`` scenes stack (how many garments, how
+    much of each may be hidden) and whether the camera's own effects are added."""
 
     counts: tuple[int, int] = (2, 6)  # inclusive range of garments per pile
     keep: float = 0.15                # each garment below keeps at least this share visible
     spread: float = 0.22              # how far from the pile's centre garments land, per side
+    camera: bool = False              # add a real camera's white balance, blur, noise and JPEG
 
 
 DEFAULT_PILE = PileStyle()
@@ -230,6 +233,8 @@ def _side_view(kind: str, rng: np.random.Generator, maker: GarmentMaker, first_s
     ids = np.ascontiguousarray(seen[:, :, 0])
     table_mask = (region > 0) & (ids == 0)
     image = shading.expose(image, np.ones((size, size), np.float32), light, rng, grain=rng.uniform(2, 6))
+    if pile.camera:
+        image = camera_effects(image, rng)
     return Scene(kind=kind, image=image, ids=ids,
                  parts={CONVENTIONS[0]: np.ascontiguousarray(seen[:, :, 1]),
                         CONVENTIONS[1]: np.ascontiguousarray(seen[:, :, 2])},
@@ -256,6 +261,8 @@ def render_scene(kind: str, rng: np.random.Generator, size: int = 640, maker: Ga
     arrange(kind, layout, rng, maker, first_state, pile)
     light = make_light(rng, size, size)
     image = shading.expose(layout.rgb, _lit_layout(layout, light, size), light, rng, grain=rng.uniform(2, 6))
+    if pile.camera:
+        image = camera_effects(image, rng)
     return Scene(kind=kind, image=image, ids=layout.ids, parts=dict(layout.parts),
                  garments=_garment_labels(layout), layout=layout, table_kind=table_kind,
                  light_kind=light.kind, boxes=[p.box for p in layout.placed])

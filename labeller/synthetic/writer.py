@@ -200,7 +200,8 @@ def generate_dataset(out: Path, n: int, seed: int = 0, imgsz: int = 640, scenes:
     writer = DatasetWriter(out, parts_convention,
                            {"description": "teelab synthetic t-shirt scenes", "generator": "teelab synth",
                             "seed": int(seed), "imgsz": int(imgsz), "scenes": scenes, "source": source,
-                            "pile": {"counts": list(pile.counts), "keep": pile.keep, "spread": pile.spread}},
+                            "pile": {"counts": list(pile.counts), "keep": pile.keep, "spread": pile.spread,
+                                     "camera": pile.camera}},
                            split=split)
     digits = max(6, len(str(n - 1)))
     for index in tqdm(range(n), desc="synth", unit="img", disable=not progress, file=sys.stderr):

@@ -11,7 +11,7 @@ from labeller.synthetic.benchmark import BENCH_PILE, BENCH_SOURCE, write_pile_be
 from labeller.synthetic.cloth import Patch, patch_of, photo_face
 from labeller.synthetic.fabric import sample_fabric
 from labeller.synthetic.paste import PastePool
-from labeller.synthetic.scene import ShirtMaker, render_scene
+from labeller.synthetic.scene import PileStyle, ShirtMaker, render_scene
 
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 
@@ -86,3 +86,11 @@ def test_a_textured_shirt_wears_the_patch():
     colours = sprite.rgb[sprite.mask].astype(float)
     # Shaded by wrinkles and grain, but the patch's green, not a palette colour.
     assert (colours[:, 1] > 2 * colours[:, 2]).mean() > 0.8
+
+
+def test_camera_effects_change_pixels_never_labels():
+    plain = render_scene("pile", np.random.default_rng([3, 3]), 160)
+    shot = render_scene("pile", np.random.default_rng([3, 3]), 160, pile=PileStyle(camera=True))
+    assert (shot.ids == plain.ids).all()
+    assert [g.layer for g in shot.garments] == [g.layer for g in plain.garments]
+    assert np.abs(shot.image.astype(int) - plain.image).mean() > 1.0
