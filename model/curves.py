@@ -23,7 +23,7 @@ def read_metrics(path: Path) -> list[dict]:
     return rows
 
 
-Series = dict[str, list[tuple[int, float]]]
+Series = dict[str, list[tuple[float, float]]]  # line name -> (x, y) points
 
 
 def series(rows: list[dict]) -> tuple[Series, Series]:
@@ -55,8 +55,20 @@ def draw_curves(rows: list[dict], out: Path, size: tuple[int, int] = (900, 360))
     cv2.imwrite(str(out), canvas)
 
 
+def draw_learning_curve(lines: Series, out: Path, title: str,
+                        x_unit: str, size: tuple[int, int] = (560, 360)) -> None:
+    """One panel: a score per named line against a cost (CPU-hours, say), 0..1 on y."""
+    width, height = size
+    canvas = np.full((height, width, 3), 255, np.uint8)
+    xs = [x for line in lines.values() for x, _ in line]
+    _panel(canvas, (0, 0, width, height), lines, title, (min(xs, default=0.0), max(xs, default=1.0)),
+           y_range=(0.0, 1.0), x_unit=x_unit)
+    cv2.imwrite(str(out), canvas)
+
+
 def _panel(canvas: np.ndarray, frame: tuple[int, int, int, int], lines: Series, title: str,
-           x_range: tuple[int, int], y_range: tuple[float, float] | None = None) -> None:
+           x_range: tuple[float, float], y_range: tuple[float, float] | None = None,
+           x_unit: str = "epoch") -> None:
     x0, y0, x1, y1 = frame
     left, right, top, bottom = x0 + 50, x1 - 15, y0 + 30, y1 - 35
     cv2.putText(canvas, title, (left, y0 + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
@@ -73,11 +85,13 @@ def _panel(canvas: np.ndarray, frame: tuple[int, int, int, int], lines: Series, 
         cv2.putText(canvas, f"{value:.3g}", (x0 + 2, label_y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
                     (80, 80, 80), 1, cv2.LINE_AA)
     for label_x, epoch in ((left, first), (right - 70, last)):
-        cv2.putText(canvas, f"epoch {epoch}", (label_x, bottom + 15), cv2.FONT_HERSHEY_SIMPLEX,
+        text = f"{x_unit} {epoch}" if x_unit == "epoch" else f"{epoch:.3g} {x_unit}"
+        cv2.putText(canvas, text, (label_x, bottom + 15), cv2.FONT_HERSHEY_SIMPLEX,
                     0.35, (80, 80, 80), 1, cv2.LINE_AA)
+    span = (last - first) or 1
     for index, (name, line) in enumerate(sorted(lines.items())):
         colour = PALETTE[index % len(PALETTE)][::-1]
-        points = [(left + round((right - left) * (epoch - first) / max(1, last - first)),
+        points = [(left + round((right - left) * (epoch - first) / span),
                    bottom - round((bottom - top) * (v - low) / (high - low)))
                   for epoch, v in line]
         if len(points) == 1:

@@ -7,6 +7,8 @@ line is rewritten as follows, and only so:
 - a leading ``VAR=value`` (``OMP_NUM_THREADS=1``) goes into the command's environment;
 - every ``/tmp/...`` path moves under pytest's ``tmp_path``;
 - ``--epochs N`` becomes ``--epochs 1``, and ``--n N`` (scenes to draw) becomes ``--n 8``;
+- a ``--fresh RECIPE`` file is copied under ``tmp_path`` with its ``/tmp/...`` paths moved the
+  same way and every part's ``n`` cut to 4;
 - the photo source ``../shared/data/cc0-tshirts/images`` (absent in CI) becomes a folder
   holding the first 6 demo photos of ``static/demo/images``, and ``--exclude DIR`` then
   points at an empty folder (excluding the demo photos by name would leave nothing);
@@ -20,6 +22,7 @@ interpreter with the environment above.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -87,6 +90,18 @@ class Rewriter:
             return str(self.shipped / word.removeprefix(SHIP_PREFIX))
         return word
 
+    def recipe(self, path: Path) -> str:
+        doc = json.loads((REPO / path).read_text(encoding="utf-8"))
+        for part in doc["parts"]:
+            part["n"] = 4
+            for key, value in part.items():
+                if isinstance(value, str):
+                    part[key] = self.path(value)
+        copy = self.tmp / "recipes" / path.name
+        copy.parent.mkdir(exist_ok=True)
+        copy.write_text(json.dumps(doc), encoding="utf-8")
+        return str(copy)
+
     def words(self, words: list[str]) -> list[str]:
         out: list[str] = []
         for word in words:
@@ -97,6 +112,8 @@ class Rewriter:
                 out.append(SCENES)
             elif previous == "--exclude":
                 out.append(str(self.nothing))
+            elif previous == "--fresh":
+                out.append(self.recipe(Path(word)))
             else:
                 out.append(self.path(word))
         return out
