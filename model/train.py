@@ -144,9 +144,10 @@ def train(config: TrainConfig, on_progress: Progress | None = None,
 
     ``on_progress`` gets ``{"epoch", "epochs", "step", "steps", "loss", "eta_s"}`` after each
     step on the main rank; the retrain job uses it to keep its run row current.
-    ``epoch_data``, if given, names each epoch's training folder (fresh scenes every epoch);
-    validation stays on ``config.data``'s val split. Every epoch's folder must hold as many
-    images as the first, so that the learning-rate schedule holds.
+    ``epoch_data``, if given, names each epoch's training folder (fresh scenes every epoch),
+    trained on beside ``config.data``'s own train split; validation stays on ``config.data``'s
+    val split. Every epoch's folder must hold as many images as the first, so that the
+    learning-rate schedule holds.
     """
     from model.trainer_parts import Session
 

@@ -68,7 +68,8 @@ class Session:
         torch.manual_seed(config.seed)
         model, parent = _initial_model(config, wanted)
         specs = [model.specs[name] for name in wanted]
-        train_set = _training_set(config, specs, train_folder or config.data)
+        train_set = (_training_set(config, specs, config.data) if train_folder is None
+                     else _fresh_and_fixed(config, specs, train_folder))
         if len(train_set) == 0:
             raise TeelabError(f"{train_folder or config.data}: no readable training images")
         sampler = (DistributedSampler(train_set, num_replicas=rank.world_size, rank=rank.rank,
@@ -90,11 +91,12 @@ class Session:
         return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted))
 
     def use_training_folder(self, folder: Path) -> None:
-        """Trains on ``folder``'s train split from now on (a fresh mix each epoch; single process)."""
+        """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
+        train split from now on; single process only."""
         if self.sampler is not None:
             raise TeelabError("fresh scenes every epoch are not supported under torchrun")
         specs = [self.core.specs[name] for name in self.tasks]
-        train_set = _training_set(self.config, specs, folder)
+        train_set = _fresh_and_fixed(self.config, specs, folder)
         if len(train_set) == 0:
             raise TeelabError(f"{folder}: no readable training images")
         self.loader = make_loader(train_set, batch_size=self.loader.batch_size, shuffle=True,
@@ -186,6 +188,16 @@ def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | No
             raise TeelabError(f"task {name}: the checkpoint's classes {list(model.specs[name].classes)} "
                               f"differ from the data's {list(folder_specs[name].classes)}")
     return model, str(config.weights)
+
+
+def _fresh_and_fixed(config, specs: list, folder: Path) -> torch.utils.data.Dataset:
+    """The fresh mix in ``folder`` and whatever ``config.data`` holds in its train split
+    (real photos, say), as one flat ``ConcatDataset`` (each part keeps its ``set_epoch``)."""
+    parts = []
+    for source in (folder, config.data):
+        dataset = _training_set(config, specs, source)
+        parts += getattr(dataset, "datasets", [dataset])
+    return ConcatDataset([part for part in parts if len(part)])
 
 
 def _training_set(config, specs: list, folder: Path) -> torch.utils.data.Dataset:

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from labeller.synthetic.recipe import FreshScenes, load_recipe, write_mix
+from model.dataset_folder import image_split
 from model.errors import TeelabError
 from tests.conftest import REPO, run_teelab
 
@@ -82,7 +83,7 @@ def test_fresh_scenes_give_each_epoch_its_own_mix(mix_file, tmp_path):
 @pytest.mark.slow
 def test_train_fresh_trains_each_epoch_on_new_scenes_and_validates_on_data(mix_file, tmp_path):
     val = tmp_path / "val"
-    assert run_teelab("synth", str(val), "--n", "4", "--imgsz", "64", "--scenes", "single").returncode == 0
+    assert run_teelab("synth", str(val), "--n", "6", "--imgsz", "64", "--scenes", "single").returncode == 0
     result = run_teelab("train", "--data", "val", "--fresh", str(mix_file), "--imgsz", "64", "--epochs", "2",
                         "--batch", "4", "--workers", "0", "--threads", "1", "--augment", "off",
                         "--no-parts-crops", "--val-images", "0", "--out", "run", cwd=tmp_path,
@@ -91,5 +92,9 @@ def test_train_fresh_trains_each_epoch_on_new_scenes_and_validates_on_data(mix_f
     rows = [json.loads(line) for line in (tmp_path / "run/metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and all("val" in r for r in rows)
     meta = json.loads((tmp_path / "run/best.json").read_text())
+    # Each epoch trains on the 7 fresh scenes beside --data's own train images.
+    fixed = sum(image_split(img) == "train" for img in json.loads((val / "state.json").read_text())["images"])
+    last = json.loads((tmp_path / "run/last.json").read_text())
+    assert last["run"]["steps"] == 2 * ((7 + fixed) // 4)
     assert meta["train"]["fresh"] == str(mix_file)
     assert (tmp_path / "run/fresh/even/state.json").is_file() and (tmp_path / "run/fresh/odd/state.json").is_file()
