@@ -3,6 +3,7 @@ annotations into shapes to store, with every problem named (DESIGN sections 3 an
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,31 +63,69 @@ class CocoTask:
     by_file: dict[str, dict]
     annotations: dict[int, list[dict]]
     categories: dict[int, str]
+    # file name -> why the image cannot be imported from this file (refused by name).
+    bad_images: dict[str, str] = field(default_factory=dict)
 
 
-def _parse(task: str, doc, where: str) -> CocoTask:
+def _finite(value) -> bool:
+    """False where a number in ``value`` is NaN or infinite (JSON's ``Infinity``): stored,
+    it would be exported as invalid JSON."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    return True
+
+
+def _parse(task: str, doc, where: str, refused: list[tuple[str, str]]) -> CocoTask:
+    """The file's images, annotations and categories. A bad image entry refuses that image
+    by name and a bad annotation that annotation; the rest of the file is read."""
     if not isinstance(doc, dict) or not all(isinstance(doc.get(k), list)
                                             for k in ("images", "annotations", "categories")):
         raise TeelabError(f"{where}: not a COCO instances file (images, annotations and "
                           "categories lists)")
-    images, by_file = {}, {}
-    for entry in doc["images"]:
-        if not (isinstance(entry, dict) and isinstance(entry.get("id"), int)
-                and isinstance(entry.get("file_name"), str)):
-            raise TeelabError(f"{where}: an image entry lacks an integer id or a file_name")
-        images[entry["id"]] = entry
-        by_file[entry["file_name"]] = entry
+    images, by_file, bad, names_by_id = {}, {}, {}, {}
+    for position, entry in enumerate(doc["images"]):
+        name = entry.get("file_name") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name:
+            refused.append((where, f"image entry {position + 1} has no file_name"))
+            continue
+        image_id = entry.get("id")
+        if not isinstance(image_id, int) or isinstance(image_id, bool):
+            bad[name] = f"{where}: its image entry has no integer id"
+        elif not _finite(entry):
+            bad[name] = f"{where}: its image entry holds a number that is not finite"
+        elif image_id in names_by_id:
+            # Which annotations belong to which is unknowable: refuse both, by name.
+            other = names_by_id[image_id]
+            bad[name] = f"{where}: image id {image_id} is also the id of {other}"
+            bad.setdefault(other, f"{where}: image id {image_id} is also the id of {name}")
+        names_by_id.setdefault(image_id, name)
+        by_file[name] = entry
+    for name, entry in by_file.items():
+        if name not in bad:
+            images[entry["id"]] = entry
     categories = {}
     for cat in doc["categories"]:
         if not (isinstance(cat, dict) and isinstance(cat.get("id"), int) and "name" in cat):
             raise TeelabError(f"{where}: a category lacks an integer id or a name")
         categories[cat["id"]] = str(cat["name"])
     annotations: dict[int, list[dict]] = {}
-    for ann in doc["annotations"]:
+    for position, ann in enumerate(doc["annotations"]):
         if not isinstance(ann, dict):
-            raise TeelabError(f"{where}: an annotation is not an object")
-        annotations.setdefault(ann.get("image_id"), []).append(ann)
-    return CocoTask(task, images, by_file, annotations, categories)
+            refused.append((where, f"annotation {position + 1} is not an object"))
+            continue
+        image_id = ann.get("image_id")
+        label = f"annotation {ann.get('id')!r:.40}"
+        if not isinstance(image_id, int) or isinstance(image_id, bool):
+            refused.append((where, f"{label}: image_id {image_id!r:.40} is not an integer"))
+        elif image_id not in names_by_id:
+            refused.append((where, f"{label}: image_id {image_id} names no image"))
+        elif image_id in images:
+            annotations.setdefault(image_id, []).append(ann)
+    return CocoTask(task, images, by_file, annotations, categories, bad)
 
 
 def read_task_files(schema: Schema, folder: Path, refused: list[tuple[str, str]]) -> dict[str, CocoTask]:
@@ -101,7 +140,7 @@ def read_task_files(schema: Schema, folder: Path, refused: list[tuple[str, str]]
                                        f"({', '.join(schema.names)})"))
             continue
         try:
-            tasks[path.stem] = _parse(path.stem, dsf.read_json(path), path.name)
+            tasks[path.stem] = _parse(path.stem, dsf.read_json(path), path.name, refused)
         except TeelabError as exc:
             refused.append((path.name, str(exc).removeprefix(f"{path}: ")))
     if not tasks and not refused:
@@ -122,14 +161,64 @@ def task_order(schema: Schema) -> list[TaskDef]:
     return done + [t for t in schema.tasks if not t.owns_shapes]
 
 
+def _rle_rings(rle: dict, width: int, height: int) -> geometry.Rings:
+    """An RLE mask's outline, after checking that it covers exactly this image: its
+    ``size`` decides how much pycocotools allocates, and its counts how far it writes."""
+    size, counts = rle.get("size"), rle.get("counts")
+    if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int for v in size)):
+        raise geometry.PolygonError("an RLE mask has no [height, width] size")
+    if size != [height, width]:
+        raise geometry.PolygonError(f"an RLE mask is {size[1]}x{size[0]}, the image is "
+                                    f"{width}x{height}")
+    if isinstance(counts, str):
+        runs = _compressed_counts(counts)
+    elif isinstance(counts, list) and all(type(v) is int for v in counts):
+        runs = counts
+    else:
+        raise geometry.PolygonError("an RLE mask's counts are neither a string nor integers")
+    if any(v < 0 for v in runs) or sum(runs) != width * height:
+        raise geometry.PolygonError(f"an RLE mask's runs do not add up to {width}x{height}")
+    rings = geometry.from_rle({"size": size, "counts": counts}, width, height)
+    if not rings:
+        raise geometry.PolygonError("an RLE mask is empty")
+    return rings
+
+
+def _compressed_counts(text: str) -> list[int]:
+    """The run lengths of pycocotools' compressed RLE string (its ``rleFrString``: 5 bits
+    a character from ``0``, a continuation bit, sign-extended, runs after the second
+    given as differences), so that they are checked before pycocotools decodes them."""
+    runs: list[int] = []
+    pos = 0
+    while pos < len(text):
+        value, shift, more = 0, 0, True
+        while more:
+            if pos >= len(text):
+                raise geometry.PolygonError("an RLE mask's counts string is cut short")
+            c = ord(text[pos]) - 48
+            if not 0 <= c < 64:
+                raise geometry.PolygonError("an RLE mask's counts string has a bad character")
+            value |= (c & 0x1F) << shift
+            more = bool(c & 0x20)
+            pos += 1
+            shift += 5
+            if not more and c & 0x10:
+                value |= -1 << shift
+        if len(runs) > 2:
+            value += runs[-2]
+        runs.append(value)
+    return runs
+
+
 def _rings(ann: dict, width: int, height: int) -> geometry.Rings:
     seg = ann.get("segmentation")
     if isinstance(seg, dict):
-        seg = geometry.from_rle(seg, width, height)
-        if not seg:
-            raise geometry.PolygonError("an RLE mask is empty")
-    elif not seg and isinstance(ann.get("bbox"), list) and len(ann["bbox"]) == 4:
-        x, y, w, h = ann["bbox"]
+        return _rle_rings(seg, width, height)
+    box = ann.get("bbox")
+    if not seg and isinstance(box, list) and len(box) == 4:
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in box):
+            raise geometry.PolygonError(f"bbox {box!r:.60} is not four numbers")
+        x, y, w, h = box
         seg = [[x, y, x + w, y, x + w, y + h, x, y + h]]
     return geometry.normalise(seg, width, height)
 
@@ -143,6 +232,9 @@ def shapes_for_image(schema: Schema, tasks: dict[str, CocoTask], file_name: str,
         coco = tasks.get(spec.name)
         entry = coco.by_file.get(file_name) if coco else None
         if entry is None:
+            continue
+        if file_name in coco.bad_images:
+            result.problems.append(coco.bad_images[file_name])
             continue
         result.labelled[spec.name] = dsf.is_labelled(entry)
         result.extras[spec.name] = {k: v for k, v in entry.items() if k not in IMAGE_KEYS}
@@ -163,11 +255,13 @@ def _add(spec: TaskDef, coco: CocoTask, ann: dict, shapes: list[PendingShape],
          by_ref: dict[tuple[str, int], PendingShape], width: int, height: int,
          owner_classes: tuple[str, ...]) -> str | None:
     ann_id = ann.get("id")
-    if not isinstance(ann_id, int):
+    if not isinstance(ann_id, int) or isinstance(ann_id, bool):
         return "no integer id"
+    if not _finite(ann):
+        return "holds a number that is not finite (NaN or Infinity)"
     category = ann.get("category_id")
-    if category not in coco.categories:
-        return f"unknown category_id {category!r}"
+    if not isinstance(category, int) or category not in coco.categories:
+        return f"unknown category_id {category!r:.40}"
     name = coco.categories[category]
     if name not in spec.classes:
         return f"unknown class {name!r} for task {spec.name}"
@@ -195,8 +289,8 @@ def _add(spec: TaskDef, coco: CocoTask, ann: dict, shapes: list[PendingShape],
     parent_ref = None
     if spec.parent:
         parent = ann.get("garment_id", ann.get("parent_id"))
-        if (spec.parent, parent) not in by_ref:
-            return f"garment_id {parent!r} names no {spec.parent} annotation of this image"
+        if not isinstance(parent, int) or (spec.parent, parent) not in by_ref:
+            return f"garment_id {parent!r:.40} names no {spec.parent} annotation of this image"
         parent_ref = (spec.parent, parent)
     shape = PendingShape(ref=ann_id, task=spec.name, rings=rings, class_index=index, score=score,
                          parent_ref=parent_ref, extra=extra,

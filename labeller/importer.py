@@ -128,7 +128,7 @@ def _dataset_items(ws: Workspace, src: Path, report: ImportReport) -> list[_Item
         except TeelabError as exc:
             report.refused.append((str(file_name), str(exc)))
             continue
-        if not path.is_file():
+        if not (path.exists() or path.is_symlink()):  # others are refused when read
             report.refused.append((file_name, "listed in the task files but not in images/"))
             continue
         split = entry.get("split") if entry.get("split") in dsf.SPLITS else None
@@ -190,7 +190,7 @@ def _yolo_builder(path: Path, task: str, names: list[str], class_map: dict[int, 
 # -- landing one image ------------------------------------------------------------------
 def _land(ws: Workspace, item: _Item, report: ImportReport, seen: dict[str, str]) -> None:
     try:
-        data = item.path.read_bytes()
+        data = media.read_image_file(item.path)
         fmt, width, height = media.probe(data, item.path.suffix)
         labels = item.build(width, height)
         if labels.problems:

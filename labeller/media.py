@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import struct
 import zlib
 from pathlib import Path
@@ -16,6 +17,8 @@ import cv2
 import numpy as np
 
 MAX_PIXELS = 100_000_000
+# A 100 MP photo is rarely over 60 MB even as PNG; anything larger is refused unread.
+MAX_FILE_BYTES = 256 * 1024 * 1024
 IMAGE_EXTENSIONS = {".jpg": "jpeg", ".jpeg": "jpeg", ".png": "png"}
 # Image types people may drop in a folder, which the store does not take.
 OTHER_IMAGE_EXTENSIONS = {".bmp", ".gif", ".tif", ".tiff", ".webp", ".heic"}
@@ -27,6 +30,30 @@ READ_FLAGS = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
 
 class BadImage(ValueError):
     """A file that is not an image the store takes; the message says why."""
+
+
+def read_image_file(path: Path, limit: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes; raises :class:`BadImage`.
+
+    The checks run on the opened descriptor, so a name swapped between check and read is
+    still caught. ``O_NONBLOCK`` keeps a FIFO from hanging the open; devices (a link to
+    ``/dev/zero``), FIFOs and folders are refused before a byte is read.
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise BadImage("not a regular file (a device, FIFO, socket or folder)")
+        if info.st_size > limit:
+            raise BadImage(f"{info.st_size / 2**20:.0f} MiB, over the "
+                           f"{limit // 2**20} MiB limit for an image file")
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            data = handle.read(limit + 1)
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # grew while we read it
+        raise BadImage(f"over the {limit // 2**20} MiB limit for an image file")
+    return data
 
 
 def probe(data: bytes, extension: str) -> tuple[str, int, int]:
@@ -115,6 +142,28 @@ def check_decodes(data: bytes, width: int, height: int) -> None:
     if pixels.shape[:2] != (height, width):
         raise BadImage(f"decodes to {pixels.shape[1]}x{pixels.shape[0]}, header says "
                        f"{width}x{height}")
+    if data.startswith(b"\xff\xd8") and _scan_runs_short(data, pixels):
+        raise BadImage("truncated JPEG (its image data ends before the last block)")
+
+
+# Bytes libjpeg would read as image data if a scan ended early. Seeded, without 0xFF (a
+# marker prefix), so that the check is the same on every run.
+_PROBE_FILL = bytes(np.random.default_rng(0).integers(0, 255, 256, dtype=np.uint8))
+
+
+def _scan_runs_short(data: bytes, pixels: np.ndarray) -> bool:
+    """True where the scan data stops before the last block.
+
+    libjpeg meets the end marker early, warns on stderr only, and fills the rest with
+    zeros, so cv2 (and PIL) return a whole, partly grey image. The test: put bytes
+    before the end marker. A complete scan never reads them (libjpeg skips bytes
+    between the scan and the marker); a short one decodes them into its next blocks,
+    so the pixels change.
+    """
+    end = data.rfind(b"\xff\xd9")
+    probed = cv2.imdecode(np.frombuffer(data[:end] + _PROBE_FILL + data[end:], np.uint8),
+                          READ_FLAGS)
+    return probed is None or probed.shape != pixels.shape or not np.array_equal(probed, pixels)
 
 
 def read_bgr(path: Path) -> np.ndarray:

@@ -89,13 +89,34 @@ def read_meta(path: str | Path) -> dict:
     missing = [key for key in ("tasks", "scale", "head") if key not in meta]
     if missing:
         raise TeelabError(f"{json_path}: not a teelab checkpoint (missing {', '.join(missing)})")
+    problem = _meta_problem(meta)
+    if problem:
+        raise TeelabError(f"{json_path}: not a teelab checkpoint ({problem})")
     return meta
+
+
+def _meta_problem(meta: dict) -> str | None:
+    """What is wrong with the keys that build the model, or None: a tampered file must
+    fail here, in one line, and not deep inside the model code."""
+    tasks = meta["tasks"]
+    if not (isinstance(tasks, list) and tasks and all(isinstance(t, dict) for t in tasks)):
+        return "tasks is not a list of task objects"
+    if not isinstance(meta["scale"], str) or not isinstance(meta["head"], str):
+        return "scale and head must be strings"
+    imgsz = meta.get("imgsz", 640)
+    if type(imgsz) is not int or not 32 <= imgsz <= 8192:
+        return f"imgsz {imgsz!r:.20} is not a whole number of pixels from 32 to 8192"
+    try:
+        task_specs(meta)
+    except TeelabError as exc:
+        return str(exc)
+    return None
 
 
 def task_specs(meta: dict) -> list[TaskSpec]:
     try:
         return [TaskSpec.from_json(task) for task in meta["tasks"]]
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise TeelabError(f"checkpoint tasks are malformed: {exc}") from None
 
 

@@ -32,6 +32,7 @@ import collections
 import io
 import pickle
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,9 @@ _INERT_DATA = {
     ("pathlib", "PosixPath"), ("pathlib", "WindowsPath"), ("types", "SimpleNamespace"),
     ("argparse", "Namespace"),
 }
+# yolov8x-seg.pt is 140 MB with a data.pkl under 1 MB: bounds far above any real file.
+MAX_PICKLE_BYTES = 64 * 2**20
+MAX_ARCHIVE_BYTES = 1024 * 2**20
 _PLACEHOLDER_MODULES = ("torch.nn.modules.", "ultralytics.")
 _WIDTH_TO_SCALE = {16: "n", 32: "s", 48: "m", 64: "l", 80: "x"}
 _MODEL_CLASS_TYPES = {"SegmentationModel": "segment", "DetectionModel": "detect",
@@ -161,11 +165,26 @@ class RestrictedUnpickler(pickle.Unpickler):
                 raw = self.archive.read(f"{self.prefix}/data/{key}")
             except KeyError:
                 raise TeelabError(f"checkpoint is missing storage {key}") from None
+            if len(raw) % kind[1].itemsize:
+                raise TeelabError(f"damaged checkpoint (storage {key} is not a whole number "
+                                  "of elements)")
             self.storages[key] = torch.frombuffer(bytearray(raw), dtype=kind[1]) if raw \
                 else torch.empty(0, dtype=kind[1])
         return self.storages[key]
 
     def rebuild_tensor(self, storage, offset, size, stride, *_ignored) -> torch.Tensor:
+        if not (isinstance(storage, torch.Tensor) and _whole(offset)
+                and isinstance(size, tuple | list) and isinstance(stride, tuple | list)
+                and len(size) == len(stride) and all(map(_whole, (*size, *stride)))):
+            raise TeelabError("refused to load: a tensor with a malformed size or stride")
+        # The last element a view reaches must lie inside its storage, or as_strided would
+        # read past it (torch refuses with an error deep in its C++).
+        reach = offset + sum((n - 1) * st for n, st in zip(size, stride, strict=True))
+        if any(n == 0 for n in size):
+            reach = offset - 1
+        if reach >= storage.numel():
+            raise TeelabError(f"damaged checkpoint (a {list(size)} tensor runs past the end "
+                              f"of its storage of {storage.numel()} elements)")
         return torch.as_strided(storage, tuple(size), tuple(stride), int(offset))
 
     def rebuild_parameter(self, data, *_ignored) -> torch.Tensor:
@@ -198,6 +217,7 @@ def read_torch_zip(path: str | Path):
         pickles = [n for n in archive.namelist() if n.endswith("/data.pkl")]
         if len(pickles) != 1:
             raise TeelabError(f"{path}: not a torch checkpoint (no single data.pkl)")
+        _check_sizes(archive, pickles[0], path)
         prefix = pickles[0][: -len("/data.pkl")]
         byteorder = f"{prefix}/byteorder"
         if byteorder in archive.namelist() and archive.read(byteorder).strip() != b"little":
@@ -206,8 +226,29 @@ def read_torch_zip(path: str | Path):
             return RestrictedUnpickler(archive.read(pickles[0]), archive, prefix).load()
         except TeelabError as exc:
             raise TeelabError(f"{path}: {exc}") from None
-        except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError) as exc:
+        except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
+                KeyError, IndexError, RuntimeError, OverflowError, RecursionError,
+                zipfile.BadZipFile, zlib.error) as exc:
             raise TeelabError(f"{path}: damaged checkpoint ({exc})") from None
+
+
+def _whole(value) -> bool:
+    return type(value) is int and value >= 0
+
+
+def _check_sizes(archive: zipfile.ZipFile, pickle_name: str, path: Path) -> None:
+    """Refuses an archive that would decompress to more than the largest official
+    checkpoint could, before a byte is decompressed. zipfile never returns more than an
+    entry's declared size, so the declared sizes bound what reading costs."""
+    sizes = {info.filename: info.file_size for info in archive.infolist()}
+    if sizes[pickle_name] > MAX_PICKLE_BYTES:
+        raise TeelabError(f"{path}: refused to load: data.pkl unpacks to "
+                          f"{sizes[pickle_name] / 2**20:.0f} MiB (at most "
+                          f"{MAX_PICKLE_BYTES // 2**20} MiB)")
+    total = sum(sizes.values())
+    if total > MAX_ARCHIVE_BYTES:
+        raise TeelabError(f"{path}: refused to load: unpacks to {total / 2**20:.0f} MiB "
+                          f"(at most {MAX_ARCHIVE_BYTES // 2**20} MiB)")
 
 
 @dataclass
