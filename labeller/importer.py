@@ -119,8 +119,8 @@ def _dataset_items(ws: Workspace, src: Path, report: ImportReport) -> list[_Item
     tasks: dict[str, CocoTask] = read_task_files(ws.schema, src, report.refused)
     names: dict[str, dict] = {}
     for coco in tasks.values():
-        for entry in coco.images.values():
-            names.setdefault(entry["file_name"], entry)
+        for file_name, entry in coco.by_file.items():  # refused entries included
+            names.setdefault(file_name, entry)
     items = []
     for file_name, entry in names.items():
         try:

@@ -10,7 +10,11 @@ import hashlib
 import os
 import stat
 import struct
+import sys
+import threading
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -26,6 +30,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # JPEG start-of-frame markers that carry the image size (C4, C8 and CC are not frames).
 SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 READ_FLAGS = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+_STDERR_LOCK = threading.Lock()
 
 
 class BadImage(ValueError):
@@ -134,8 +139,31 @@ def _jpeg_size(data: bytes) -> tuple[int, int]:
     raise BadImage("truncated JPEG (no image data)")
 
 
+@contextmanager
+def _decoder_quiet() -> Iterator[None]:
+    """Sends file descriptor 2 to /dev/null while a decoder runs: libjpeg and libpng print
+    their warnings on it themselves ("Corrupt JPEG data ..."), and a refusal is reported
+    as one line, not as their chatter. The lock keeps two decodes from racing on fd 2."""
+    with _STDERR_LOCK:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 2)
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(null)
+
+
 def check_decodes(data: bytes, width: int, height: int) -> None:
     """Decodes the whole image once; raises :class:`BadImage` if that fails."""
+    with _decoder_quiet():
+        _check_decodes(data, width, height)
+
+
+def _check_decodes(data: bytes, width: int, height: int) -> None:
     pixels = cv2.imdecode(np.frombuffer(data, np.uint8), READ_FLAGS)
     if pixels is None:
         raise BadImage("cannot be decoded")
