@@ -10,9 +10,11 @@ that shape or parent is written too, so the folder imports again without complai
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
@@ -65,11 +67,49 @@ def unique_names(names: list[str]) -> list[str]:
 
 
 def _check_out(out: Path, force: bool) -> None:
+    if out.is_symlink():
+        raise TeelabError(f"{out} is a symbolic link; export to a real folder")
     if out.exists() and not out.is_dir():
         raise TeelabError(f"{out} is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise TeelabError(f"{out} is not empty; pass --force to write into it")
-    out.mkdir(parents=True, exist_ok=True)
+
+
+def safe_export_name(name: str, image_id: int) -> str:
+    """A stored file name as a relative path that stays under ``images/``: a name that is
+    absolute or climbs with ``..`` (a shared store can hold anything) keeps only its plain
+    parts, and one with none left is named after its image id."""
+    parts = [p for p in PurePosixPath(name.replace("\\", "/")).parts
+             if p not in ("", ".", "..", "/") and "\0" not in p]
+    if parts and PurePosixPath(parts[-1]).suffix:
+        return "/".join(parts)
+    return "/".join(parts[:-1] + [f"image-{image_id}{PurePosixPath(name).suffix or '.jpg'}"])
+
+
+@contextmanager
+def _fresh_folder(out: Path) -> Iterator[Path]:
+    """A new empty folder beside ``out`` to write the export into; on success it replaces
+    ``out`` whole, so that ``--force`` leaves exactly the new export, and nothing planted in
+    the old ``out`` (a link to elsewhere) is ever written through. The old folder is
+    removed with ``shutil.rmtree``, which unlinks links and never follows them."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{secrets.token_hex(6)}.tmp")
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists() or out.is_symlink():
+        old = out.with_name(f".{out.name}.{secrets.token_hex(6)}.old")
+        os.rename(out, old)
+        os.rename(tmp, out)
+        if old.is_symlink():
+            old.unlink()
+        else:
+            shutil.rmtree(old)
+    else:
+        os.rename(tmp, out)
 
 
 def _keep(label, reviewed_only: bool) -> bool:
@@ -153,16 +193,28 @@ def export_store(ws: Workspace, out: Path, fmt: str = "coco", reviewed_only: boo
     if fmt not in ("coco", "yolo"):
         raise TeelabError(f"unknown export format {fmt!r} (coco or yolo)")
     _check_out(out, force)
+    for spec in ws.schema.tasks:  # task names name files and folders in OUT
+        if spec.name in ("", ".", "..") or any(c in spec.name for c in "/\\\0"):
+            raise TeelabError(f"task name {spec.name!r} cannot name a file in {out}")
     report = ExportReport(out=out, format=fmt)
+    with _fresh_folder(out) as folder:
+        _write(ws, folder, fmt, reviewed_only, image_ids, link_media, report)
+    return report
+
+
+def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
+           image_ids: Sequence[int] | None, link_media: bool, report: ExportReport) -> None:
     with ws.session() as session:
         query = select(Image.id, Image.file_name).order_by(Image.id)
         if image_ids is not None:
             query = query.where(Image.id.in_(list(image_ids)))
         rows = session.execute(query).all()
-    ids, names = [r[0] for r in rows], [r[1] for r in rows]
+    ids = [r[0] for r in rows]
+    names = [safe_export_name(r[1], r[0]) for r in rows]
+    stored = [r[1] for r in rows]
     total = len(names)
     exported = unique_names(names)
-    report.renamed = {old: new for old, new in zip(names, exported, strict=True) if old != new}
+    report.renamed = {old: new for old, new in zip(stored, exported, strict=True) if old != new}
     coco_images: dict[str, list[dict]] = defaultdict(list)
     coco_anns: dict[str, list[dict]] = defaultdict(list)
     yolo_splits: dict[str, set[str]] = defaultdict(set)
@@ -212,7 +264,6 @@ def export_store(ws: Workspace, out: Path, fmt: str = "coco", reviewed_only: boo
             (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed),
                                               encoding="utf-8")
     dsf.write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
-    return report
 
 
 def _copy(src: Path, dst: Path, link: bool = False) -> None:
@@ -231,7 +282,7 @@ def _copy(src: Path, dst: Path, link: bool = False) -> None:
 def _write_yolo_image(ws: Workspace, out: Path, image: Image, name: str,
                       anns: dict[str, list[dict]], labelled: dict[str, bool], reviewed_only: bool,
                       splits: dict[str, set[str]], link_media: bool = False) -> None:
-    split = image.split or dsf.default_split(name)
+    split = image.split if image.split in dsf.SPLITS else dsf.default_split(name)
     for spec in ws.schema.tasks:
         items = anns.get(spec.name, [])
         # A task nobody labelled here is unknown, not empty: YOLO would read it as background.

@@ -49,7 +49,8 @@ def test_export_never_overwrites_a_non_empty_folder_without_force(workspace, tmp
         export_store(workspace, out)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     export_store(workspace, out, force=True)
-    assert (out / "keep.txt").read_text() == "mine" and (out / "state.json").is_file()
+    # --force leaves exactly the new export (DESIGN section 9)
+    assert not (out / "keep.txt").exists() and (out / "state.json").is_file()
     result = run_teelab("export", out, "--workspace", tmp_path / "missing")
     assert result.returncode == 2 and "no teelab workspace" in result.stderr
 
