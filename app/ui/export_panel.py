@@ -12,6 +12,8 @@ from datetime import datetime
 
 import viser
 
+from app.ui.text import as_text
+
 FORMATS = ("coco", "yolo")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -23,8 +25,9 @@ def export_name(raw: str) -> str:
 
 
 def result_markdown(where: str, counts: Mapping) -> str:
-    rows = "\n".join(f"| {key} | {value} |" for key, value in _flat(counts).items())
-    return f"Exported to `{where}`\n\n| what | count |\n|---|---|\n{rows}"
+    rows = "\n".join(f"| {as_text(key)} | {as_text(value)} |"
+                     for key, value in _flat(counts).items())
+    return f"Exported to {as_text(where)}\n\n| what | count |\n|---|---|\n{rows}"
 
 
 def _flat(counts: Mapping, prefix: str = "") -> dict:

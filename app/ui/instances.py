@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import viser
 
+from app.ui.text import as_text
 from app.ui.views import FindingView, ImageView, ShapeView
 
 NO_SELECTION = "_Click a shape to select it._"
@@ -35,8 +36,8 @@ def label_table(shape: ShapeView, tasks: Sequence[str]) -> str:
         if label is None:
             continue
         score = "–" if label.score is None else f"{label.score:.2f}"
-        rows.append(f"| {task} | **{label.class_name}** | {score} | {label.source} "
-                    f"| {label.status} |")
+        rows.append(f"| {as_text(task)} | **{as_text(label.class_name)}** | {score} | "
+                    f"{as_text(label.source)} | {as_text(label.status)} |")
     kind = "part" if shape.parent_id is not None else "garment"
     head = f"**Shape #{shape.shape_id}** · {kind}"
     if shape.parent_id is not None:

@@ -13,6 +13,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from app.ui.text import as_text
 from labeller import versions
 from labeller.workspace import Workspace
 
@@ -102,12 +103,12 @@ def map50_per_task(metrics: dict, tasks: list[str]) -> dict[str, float]:
 
 
 def summary_markdown(summary: ModelSummary) -> str:
+    note = f"\n\n{as_text(summary.note)}" if summary.note else ""
     if summary.name is None:
-        return "**Active model:** none yet." + (f"\n\n{summary.note}" if summary.note else "")
-    rows = "\n".join(f"| {task} | {value:.3f} |" for task, value in summary.map50.items())
+        return "**Active model:** none yet." + note
+    rows = "\n".join(f"| {as_text(task)} | {value:.3f} |" for task, value in summary.map50.items())
     table = f"\n\n| task | val mask mAP50 |\n|---|---|\n{rows}" if rows else ""
-    note = f"\n\n{summary.note}" if summary.note else ""
-    return f"**Active model:** `{summary.name}` ({summary.status}){table}{note}"
+    return f"**Active model:** {as_text(summary.name)} ({as_text(summary.status)}){table}{note}"
 
 
 class ModelPanel:
@@ -129,7 +130,8 @@ class ModelPanel:
         self._show_curves(summary.curves)
 
     def set_status(self, text: str, progress: float | None = None) -> None:
-        self.status.content = text
+        """``text`` is plain text (it often quotes a run's error), shown as it is."""
+        self.status.content = as_text(text)
         if progress is not None:
             self.bar.value = float(np.clip(progress, 0.0, 100.0))
 

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import viser
 
+from app.ui.text import as_text
 from app.ui.views import ImageView
 from labeller import locks, queue
 from labeller.queue import MODES
@@ -20,7 +21,7 @@ def progress_markdown(progress: Mapping[str, tuple[int, int]]) -> str:
     """``progress``: split -> (reviewed, total)."""
     if not progress:
         return "_No images in the store._"
-    rows = [f"| {split} | {done} / {total} |" for split, (done, total) in progress.items()]
+    rows = [f"| {as_text(split)} | {done} / {total} |" for split, (done, total) in progress.items()]
     done = sum(d for d, _ in progress.values())
     total = sum(t for _, t in progress.values())
     rows.append(f"| **all** | **{done} / {total}** |")
@@ -30,8 +31,9 @@ def progress_markdown(progress: Mapping[str, tuple[int, int]]) -> str:
 def image_markdown(view: ImageView | None, position: str = "") -> str:
     if view is None:
         return "_No image: the queue is empty._"
-    return (f"**{view.file_name}** {position}\n\n{view.width}×{view.height} · {view.split} · "
-            f"{view.status} · v{view.version} · {len(view.shapes)} shapes")
+    return (f"**{as_text(view.file_name)}** {as_text(position)}\n\n{view.width}×{view.height}"
+            f" · {as_text(view.split)} · {as_text(view.status)} · v{view.version} · "
+            f"{len(view.shapes)} shapes")
 
 
 class QueuePanel:

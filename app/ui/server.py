@@ -24,6 +24,7 @@ from app.ui.model_panel import (
 )
 from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
+from app.ui.text import as_text
 from labeller import exporter, locks, preannotate, queue, versions
 from labeller.workspace import Workspace
 from model.errors import TeelabError
@@ -73,7 +74,7 @@ class Hub:
     # -- clients -------------------------------------------------------------------------
     def connect(self, client: viser.ClientHandle) -> None:
         if not self.token:  # nothing to hide from a tab on this machine
-            client.gui.add_markdown(f"**teelab** · workspace `{self.ws.path.name}`")
+            client.gui.add_markdown(f"**teelab** · workspace {as_text(self.ws.path.name)}")
         auth.admit(client, self.token, self.start)
 
     def start(self, client: viser.ClientHandle, user: str) -> None:
@@ -126,7 +127,7 @@ class Hub:
     def _preannotate(self, session: AnnotatorSession, version: str) -> None:
         panel = session.model_panel
         panel.bar.animated = True
-        panel.set_status(f"Pre-annotating the queue with `{version}` …", 100.0)
+        panel.set_status(f"Pre-annotating the queue with {version} …", 100.0)
         try:
             report = preannotate.preannotate(self.ws, version)
         except TeelabError as exc:
@@ -136,7 +137,7 @@ class Hub:
             panel.bar.animated = False
         counts = ", ".join(f"{n} {task}" for task, n in sorted(report.proposals.items()))
         panel.set_status(f"Pre-annotated {report.stored} images ({counts or 'no proposals'}); "
-                         f"{report.unchanged} already had `{version}`'s proposals.", 100.0)
+                         f"{report.unchanged} already had {version}'s proposals.", 100.0)
         session.act("reload_image")
 
     def retrain(self, session: AnnotatorSession) -> None:
@@ -184,7 +185,7 @@ class Hub:
     def export(self, session: AnnotatorSession, name: str, fmt: str, reviewed_only: bool) -> None:
         """Writes ``WORKSPACE/exports/<name>``; the browser names the export, not a path."""
         where = self.ws.path / EXPORTS / name
-        session.export_panel.show_result(f"Exporting to `{where}` …")
+        session.export_panel.show_result(f"Exporting to {as_text(where)} …")
         session.client.flush()
         report = exporter.export_store(self.ws, where, fmt, reviewed_only=reviewed_only)
         session.export_panel.show_result(result_markdown(str(where), report.to_json()))

@@ -29,6 +29,7 @@ from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
 from app.ui.model_panel import ModelPanel
 from app.ui.queue import QueuePanel, QueueWalker
+from app.ui.text import as_text
 from app.ui.views import ALL_TASKS, ImageView, ShapeView
 from labeller import edits, locks
 from labeller.workspace import Workspace
@@ -70,7 +71,7 @@ class AnnotatorSession:
         self.act("first_image")
 
     def _header(self) -> str:
-        return f"annotator **{self.user}** · view: **{self.task}** (T) · help: H"
+        return f"annotator **{as_text(self.user)}** · view: **{as_text(self.task)}** (T) · help: H"
 
     # -- dispatch ------------------------------------------------------------------------
     def act(self, name: str, *args) -> None:
