@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy import select
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session
 
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
@@ -71,8 +73,8 @@ class Workspace:
             raise TeelabError(f"{path} is a workspace already (use open)")
         for folder in FOLDERS:
             (path / folder).mkdir(parents=True, exist_ok=True)
-        config = {"db": db_url} if db_url else {}
-        (path / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n", encoding="utf-8")
+        config = {"db": _without_password(db_url)} if db_url else {}
+        _write_private(path / CONFIG_FILE, json.dumps(config, indent=2) + "\n")
         return cls(path, db_url or sqlite_url(path / DB_FILE))
 
     @classmethod
@@ -163,6 +165,27 @@ class Workspace:
                 Image.summary_version < SUMMARY_VERSION)))
         if stale:
             refresh_summaries(self, stale)
+
+
+def _without_password(url: str) -> str:
+    """The URL as the workspace keeps it: never with a password (DESIGN section 7). The
+    database driver finds it again in ``PGPASSWORD`` or ``~/.pgpass``, or ``TEELAB_DB``
+    gives the whole URL."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise TeelabError(f"not a database URL: {url.split('@')[-1]!r}") from None
+    bare = URL.create(parsed.drivername, parsed.username, None, parsed.host, parsed.port,
+                      parsed.database, parsed.query)
+    return bare.render_as_string(hide_password=False)
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Writes a workspace file readable by its owner only (mode 0600)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        handle.write(text)
 
 
 def _configured_url(path: Path) -> str | None:

@@ -4,6 +4,7 @@ import argparse
 import time
 
 from app.argtypes import port
+from app.commands.serve import add_token_arguments, resolve_token
 from app.commands.workspace_args import add_workspace_arguments
 
 
@@ -11,7 +12,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_workspace_arguments(p)
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=port, default=8080)
-    p.add_argument("--token", default=None, help="access token (needed beyond 127.0.0.1)")
+    add_token_arguments(p)
     p.add_argument("--device", default="cpu", help="device for pre-annotation")
     p.add_argument("--no-serve", action="store_true", help="build the workspace, then stop")
 
@@ -32,5 +33,5 @@ def run(args: argparse.Namespace) -> int:
     from app.ui.server import serve
 
     serve(workspace=args.workspace, db_url=args.db, host=args.host, port=args.port,
-          token=args.token)
+          token=resolve_token(args))
     return 0

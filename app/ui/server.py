@@ -54,10 +54,20 @@ def run_status_line(run: retrain.RunInfo) -> str:
 EXPORTS = "exports"
 
 
+MIN_TOKEN_CHARS = 16
+
+
 def check_bind(host: str, token: str | None) -> None:
-    """Refuses to expose the UI beyond this machine without an access token."""
-    if host not in LOOPBACK and not token:
-        raise TeelabError(f"binding {host} needs an access token: pass --token or set TEELAB_TOKEN")
+    """Refuses to expose the UI beyond this machine without an access token, or with one
+    short enough to guess."""
+    if host in LOOPBACK:
+        return
+    if not token:
+        raise TeelabError(f"binding {host} needs an access token: set TEELAB_TOKEN or pass "
+                          "--token-file")
+    if len(token) < MIN_TOKEN_CHARS:
+        raise TeelabError(f"binding {host} needs an access token of at least "
+                          f"{MIN_TOKEN_CHARS} characters (this one has {len(token)})")
 
 
 class Hub:

@@ -44,7 +44,9 @@ def test_token_and_name_checks():
 
 def test_public_bind_needs_a_token():
     check_bind("127.0.0.1", None)
-    check_bind("0.0.0.0", "t")
+    check_bind("0.0.0.0", "t" * 16)
+    with pytest.raises(TeelabError, match="at least 16 characters"):
+        check_bind("0.0.0.0", "t" * 15)
     with pytest.raises(TeelabError, match="needs an access token"):
         check_bind("0.0.0.0", None)
 

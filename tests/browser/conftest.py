@@ -97,14 +97,25 @@ def start_server(tmp_path) -> Iterator:
         server.stop()
 
 
+# One playwright per test process: tests/security imports these fixtures, which pytest
+# then sets up once per folder, and a second sync_playwright in one process fails.
+_DRIVER: list = []
+
+
 @pytest.fixture(scope="session")
 def playwright_driver():
     # A missing chromium or playwright must fail the browser tests, never skip them.
     from playwright.sync_api import sync_playwright
 
     assert Path(CHROMIUM).exists(), f"{CHROMIUM} is missing: apt-get install chromium"
-    with sync_playwright() as pw:
-        yield pw
+    if not _DRIVER:
+        _DRIVER[:] = [sync_playwright().start(), 0]
+    _DRIVER[1] += 1
+    yield _DRIVER[0]
+    _DRIVER[1] -= 1
+    if _DRIVER[1] == 0:
+        _DRIVER.pop(0).stop()
+        _DRIVER.clear()
 
 
 def _launched(driver, flags: list[str]) -> Iterator:

@@ -9,7 +9,7 @@ from tests.browser import ui
 from tests.browser.store_reads import StoreReader
 
 pytestmark = pytest.mark.slow
-TOKEN = "s3cret-token"
+TOKEN = "s3cret-token-of-24-chars"
 
 
 def test_second_annotator_is_told_the_image_is_held_and_gets_the_next(browser, module_server,
