@@ -29,7 +29,7 @@ from labeller import audit, geometry
 from labeller.coco_reader import read_task_files, shapes_for_image, task_order
 from labeller.consistency import TABLE
 from labeller.locks import free_for
-from labeller.media import content_hash, read_bgr
+from labeller.media import BadImage, content_hash, read_bgr, read_image_file
 from labeller.records import load_shapes
 from labeller.schema import TaskDef
 from labeller.shapes import new_label, new_shape, utcnow
@@ -341,7 +341,11 @@ def _find_image(ws: Workspace, folder: Path, file_name: str,
         return None
     with ws.session() as session:
         if path.is_file():
-            sha = content_hash(path.read_bytes())
+            try:
+                sha = content_hash(read_image_file(path))
+            except (BadImage, OSError) as exc:
+                report.refused.append((file_name, str(exc)))
+                return None
             found = session.scalars(select(Image).where(Image.sha256 == sha)).all()
         else:
             found = session.scalars(select(Image).where(Image.file_name == file_name)).all()
