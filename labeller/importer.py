@@ -127,8 +127,8 @@ def _dataset_items(ws: Workspace, src: Path, report: ImportReport) -> list[_Item
     tasks: dict[str, CocoTask] = read_task_files(ws.schema, src, report.refused)
     names: dict[str, dict] = {}
     for coco in tasks.values():
-        for entry in coco.images.values():
-            names.setdefault(entry["file_name"], entry)
+        for file_name, entry in coco.by_file.items():  # refused entries included
+            names.setdefault(file_name, entry)
     items = []
     for file_name, entry in names.items():
         try:
@@ -136,7 +136,7 @@ def _dataset_items(ws: Workspace, src: Path, report: ImportReport) -> list[_Item
         except TeelabError as exc:
             report.refused.append((str(file_name), str(exc)))
             continue
-        if not path.is_file():
+        if not (path.exists() or path.is_symlink()):  # others are refused when read
             report.refused.append((file_name, "listed in the task files but not in images/"))
             continue
         split = entry.get("split") if entry.get("split") in dsf.SPLITS else None
@@ -214,7 +214,7 @@ def _yolo_builder(path: Path, task: str, names: list[str], class_map: dict[int, 
 # -- landing one image ------------------------------------------------------------------
 def _land(ws: Workspace, item: _Item, report: ImportReport, seen: dict[str, str]) -> None:
     try:
-        data = item.path.read_bytes()
+        data = media.read_image_file(item.path)
         fmt, width, height = media.probe(data, item.path.suffix)
         labels = item.build(width, height)
         if labels.problems:
