@@ -199,13 +199,16 @@ def export_store(ws: Workspace, out: Path, fmt: str = "coco", reviewed_only: boo
         if spec.name in ("", ".", "..") or any(c in spec.name for c in "/\\\0"):
             raise TeelabError(f"task name {spec.name!r} cannot name a file in {out}")
     report = ExportReport(out=out, format=fmt)
+    # The data.yaml path names where OUT will be, not the fresh folder it is written in.
+    final = out.resolve() if yolo_absolute_path else None
     with _fresh_folder(out) as folder:
-        _write(ws, folder, fmt, reviewed_only, image_ids, link_media, report)
+        _write(ws, folder, fmt, reviewed_only, image_ids, link_media, report, final)
     return report
 
 
 def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
-           image_ids: Sequence[int] | None, link_media: bool, report: ExportReport) -> None:
+           image_ids: Sequence[int] | None, link_media: bool, report: ExportReport,
+           final: Path | None = None) -> None:
     with ws.session() as session:
         query = select(Image.id, Image.file_name).order_by(Image.id)
         if image_ids is not None:
@@ -263,7 +266,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
             needed = sorted(splits | {"train", "val"})
             for split in needed:
                 (folder / "images" / split).mkdir(parents=True, exist_ok=True)
-            root = folder.resolve() if yolo_absolute_path else None
+            root = final / task if final is not None else None
             (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed, root),
                                               encoding="utf-8")
     dsf.write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
