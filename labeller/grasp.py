@@ -1,0 +1,312 @@
+"""Grasp proposals from a garment's state, layer and parts, by rules that are data.
+
+A grasp profile (``static/schema/grasp-tshirt.json``; a workspace may hold its own
+``grasp-profile.json``) names robot actions. Each action says which garments qualify (by
+layer and state) and where to take hold: a part's centre (``centre``), its innermost
+point (``peak``), the ends of its instances (``ends``: one per sleeve) or its two far
+corners (``far-corners``). Where that part is missing or scored under
+``min_part_score``, the action's ``fallback`` reads the garment's mask instead
+(``axis-top``, ``peak``, ``extremes``, ``far-corners``) and the proposal's ``rule``
+says so.
+
+:func:`propose` is pure: the instances of one image in, proposals out. A point always
+lies on the garment's *visible* region (pixels another garment claims are taken away
+first), at least ``margin`` times the garment's size from its edge.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from labeller import grasp_geometry as geo
+from model.errors import TeelabError
+
+PROFILE_FILE = Path(__file__).resolve().parents[1] / "static" / "schema" / "grasp-tshirt.json"
+WORKSPACE_PROFILE = "grasp-profile.json"
+TAKES = {"centre": 1, "peak": 1, "ends": 2, "far-corners": 2}
+FALLBACKS = {"axis-top": 1, "peak": 1, "extremes": 2, "far-corners": 2}
+MIN_PIXELS = 9  # a visible region smaller than this gives no grasp
+
+
+@dataclass(frozen=True)
+class Rule:
+    states: tuple[str, ...]
+    part: str
+    take: str
+    fallback: str
+
+
+@dataclass(frozen=True)
+class Action:
+    name: str
+    points: int
+    layers: tuple[str, ...]
+    rules: tuple[Rule, ...]
+
+    def rule_for(self, state: str) -> Rule | None:
+        return next((r for r in self.rules if state in r.states), None)
+
+
+@dataclass(frozen=True)
+class GraspProfile:
+    name: str
+    margin: float
+    min_part_score: float
+    actions: tuple[Action, ...]
+
+    def action(self, name: str) -> Action:
+        for action in self.actions:
+            if action.name == name:
+                return action
+        raise TeelabError(f"unknown grasp action {name!r}; known: {', '.join(self.names)}")
+
+    @property
+    def names(self) -> list[str]:
+        return [a.name for a in self.actions]
+
+
+@dataclass
+class Part:
+    name: str
+    score: float
+    mask: np.ndarray  # (H, W) bool, whole image
+
+
+@dataclass
+class Garment:
+    """One garment of one image: ``mask`` (H, W) bool as seen; scores in 0..1."""
+
+    id: int
+    state: str
+    layer: str
+    mask: np.ndarray
+    score: float = 1.0
+    layer_score: float = 1.0
+    parts: list[Part] = field(default_factory=list)
+
+
+@dataclass
+class Proposal:
+    action: str
+    points: list[tuple[float, float]]
+    garment_id: int
+    score: float
+    rule: str
+    fallback: bool = False
+
+    def to_json(self) -> dict:
+        return {"points": [[round(x, 2), round(y, 2)] for x, y in self.points],
+                "garment_id": int(self.garment_id), "score": round(float(self.score), 6), "rule": self.rule}
+
+
+def _rule(data: dict, where: str) -> Rule:
+    try:
+        rule = Rule(tuple(data["states"]), str(data["part"]), str(data["take"]), str(data["fallback"]))
+    except (KeyError, TypeError) as exc:
+        raise TeelabError(f"{where}: a rule needs states, part, take and fallback ({exc})") from None
+    if rule.take not in TAKES:
+        raise TeelabError(f"{where}: take {rule.take!r} is not one of {', '.join(TAKES)}")
+    if rule.fallback not in FALLBACKS:
+        raise TeelabError(f"{where}: fallback {rule.fallback!r} is not one of {', '.join(FALLBACKS)}")
+    if TAKES[rule.take] != FALLBACKS[rule.fallback]:
+        raise TeelabError(f"{where}: take {rule.take!r} and fallback {rule.fallback!r} give different "
+                          "numbers of points")
+    return rule
+
+
+def parse_profile(data: dict, where: str) -> GraspProfile:
+    """A profile from its JSON; anything malformed is a one-line TeelabError naming ``where``."""
+    if not isinstance(data, dict) or not isinstance(data.get("actions"), list):
+        raise TeelabError(f"{where}: a grasp profile is an object with a list of actions")
+    actions = []
+    for entry in data["actions"]:
+        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+            raise TeelabError(f"{where}: every action needs a name")
+        at = f"{where}: action {entry['name']!r}"
+        rules = tuple(_rule(r, at) for r in entry.get("rules", []) if isinstance(r, dict))
+        try:
+            points = int(entry.get("points", 1))
+        except (TypeError, ValueError):
+            raise TeelabError(f"{at}: points is a whole number") from None
+        if any(TAKES[r.take] != points for r in rules):
+            raise TeelabError(f"{at}: every rule must give {points} point(s)")
+        actions.append(Action(entry["name"], points, tuple(entry.get("layers", ["top"])), rules))
+    try:
+        margin, min_score = float(data.get("margin", 0.03)), float(data.get("min_part_score", 0.25))
+    except (TypeError, ValueError):
+        raise TeelabError(f"{where}: margin and min_part_score are numbers") from None
+    return GraspProfile(str(data.get("profile", "custom")), margin, min_score, tuple(actions))
+
+
+def load_profile(path: Path | None = None, workspace: Path | None = None) -> GraspProfile:
+    """``path``, else the workspace's ``grasp-profile.json`` if it has one, else the shipped profile."""
+    if path is None and workspace is not None and (Path(workspace) / WORKSPACE_PROFILE).is_file():
+        path = Path(workspace) / WORKSPACE_PROFILE
+    path = Path(path or PROFILE_FILE)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise TeelabError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise TeelabError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+    return parse_profile(data, str(path))
+
+
+def as_garment(item: Garment | dict) -> Garment:
+    """A :class:`Garment`, or a plain dict with the same keys (parts as dicts too)."""
+    if isinstance(item, Garment):
+        return item
+    parts = [p if isinstance(p, Part) else Part(str(p["name"]), float(p.get("score", 1.0)),
+                                                np.asarray(p["mask"], bool))
+             for p in item.get("parts", [])]
+    return Garment(int(item["id"]), str(item["state"]), str(item["layer"]), np.asarray(item["mask"], bool),
+                   float(item.get("score", 1.0)), float(item.get("layer_score", 1.0)), parts)
+
+
+def visible_regions(garments: list[Garment]) -> list[np.ndarray]:
+    """Each garment's mask less the pixels a garment ranked above it also claims: top
+    layer first, then the higher score. The model's masks may overlap; a pixel two
+    garments claim belongs to the one most likely to lie on top."""
+    order = sorted(range(len(garments)), key=lambda i: (garments[i].layer != "top", -garments[i].score))
+    taken = np.zeros_like(garments[0].mask, dtype=bool) if garments else None
+    regions: list[np.ndarray] = [np.zeros(0, bool)] * len(garments)
+    for i in order:
+        regions[i] = garments[i].mask & ~taken
+        taken |= garments[i].mask
+    return regions
+
+
+class _Frame:
+    """One garment's visible region, cropped to its box, with its size and margin."""
+
+    def __init__(self, region: np.ndarray, margin_share: float):
+        rows, cols = np.nonzero(region)
+        self.y0, self.x0 = int(rows.min()), int(cols.min())
+        self.crop = (slice(self.y0, int(rows.max()) + 1), slice(self.x0, int(cols.max()) + 1))
+        self.region = region[self.crop]
+        self.margin = max(1.0, margin_share * geo.diagonal(self.region))
+        self.distance = geo.inside_distance(self.region)
+        self.centre = geo.centroid(self.region)
+
+    def cut(self, mask: np.ndarray) -> np.ndarray:
+        return mask[self.crop] & self.region
+
+    def place(self, points: list[np.ndarray | None]) -> list[tuple[float, float]] | None:
+        """Points pulled in by the margin, in image pixels; None if one cannot be placed."""
+        out = []
+        for point in points:
+            settled = None if point is None else geo.settle(point, self.region, self.margin, self.distance)
+            if settled is None:
+                return None
+            out.append((float(settled[0] + self.x0), float(settled[1] + self.y0)))
+        return out
+
+
+def _take(take: str, frame: _Frame, regions: list[np.ndarray]) -> list[np.ndarray | None] | None:
+    """Points of rule ``take`` on part ``regions`` (best first); None if they do not give them."""
+    if take == "centre":
+        return [geo.centroid(regions[0])]
+    if take == "peak":
+        return [geo.peak(regions[0])]
+    if take == "ends":
+        if len(regions) < 2:
+            return None
+        return sorted((geo.farthest(geo.pixels(r), frame.centre) for r in regions[:2]), key=lambda p: tuple(p))
+    return geo.far_corners(regions[0], frame.centre)
+
+
+def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray]) -> list[np.ndarray | None] | None:
+    region = frame.region
+    if fallback == "axis-top":
+        return [geo.axis_top(region)]
+    if fallback == "peak":
+        return [geo.peak(region)]
+    if fallback == "extremes" and found:  # one sleeve seen: the other end lies across from it
+        end = geo.farthest(geo.pixels(found[0]), frame.centre)
+        return [end, geo.opposite(region, frame.centre, end)]
+    if fallback == "extremes":
+        return geo.extremes(region)
+    return geo.far_corners(region, frame.centre)
+
+
+def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Action, profile: GraspProfile,
+                 fallback: bool) -> Proposal | None:
+    frame = _Frame(region, profile.margin)
+    wanted = sorted((p for p in garment.parts if p.name == rule.part), key=lambda p: -p.score)
+    cut = [(p, frame.cut(p.mask)) for p in wanted]
+    seen = [(p, m) for p, m in cut if m.sum() >= MIN_PIXELS]
+    usable = [(p, m) for p, m in seen if p.score >= profile.min_part_score]
+    base = garment.score * garment.layer_score
+    prefix = f"{action.name}: {garment.state}"
+    points = _take(rule.take, frame, [m for _, m in usable]) if usable else None
+    placed = frame.place(points) if points else None
+    if placed is not None:
+        used = usable[:TAKES[rule.take]] if rule.take == "ends" else usable[:1]
+        score = base * float(np.prod([p.score for p, _ in used]))
+        return Proposal(action.name, placed, garment.id, score, f"{prefix}, {rule.take} of {rule.part}")
+    if not fallback:
+        return None
+    if usable:
+        why = f"{len(usable)} {rule.part} seen, {rule.take} needs {TAKES[rule.take]}"
+    elif seen:
+        why = f"{rule.part} score {seen[0][0].score:.2f} < {profile.min_part_score:g}"
+    else:
+        why = f"no visible {rule.part}"
+    found = [m for _, m in usable] if rule.fallback == "extremes" else []
+    placed = frame.place(_fallback(rule.fallback, frame, found) or [None])
+    if placed is None:
+        return None
+    score = base * float(np.prod([p.score for p, _ in usable[:1]])) if found else base
+    return Proposal(action.name, placed, garment.id, score,
+                    f"{prefix}, fallback {rule.fallback} of garment mask ({why})", fallback=True)
+
+
+def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
+            fallback: bool = True) -> list[Proposal]:
+    """Grasp proposals of ``action`` for the garments of one image, best score first.
+
+    ``fallback=False`` gives only proposals built from parts (for measuring what the
+    fallback adds)."""
+    act = profile.action(action)
+    items = [as_garment(g) for g in garments]
+    regions = visible_regions(items)
+    proposals = []
+    for garment, region in zip(items, regions, strict=True):
+        rule = act.rule_for(garment.state)
+        if rule is None or garment.layer not in act.layers or region.sum() < MIN_PIXELS:
+            continue
+        proposal = _propose_one(garment, region, rule, act, profile, fallback)
+        if proposal is not None:
+            proposals.append(proposal)
+    return sorted(proposals, key=lambda p: -p.score)
+
+
+def garments_from_predictions(per_task: dict, duplicate: float = 0.5) -> list[Garment]:
+    """The model's ``{task: [Instance]}`` of one image as garments: each state instance
+    (tables left out) with the layer instance of the same shape and the parts lying
+    mostly inside it. A garment whose mask lies mostly inside a better-scored one is the
+    same cloth under another class and is dropped."""
+    from model.predictor import match_instances
+
+    states = sorted((i for i in per_task.get("state", []) if i.class_name != "table"), key=lambda i: -i.score)
+    kept: list = []
+    for inst in states:
+        area = max(1, int(inst.mask.sum()))
+        if all((inst.mask & k.mask).sum() <= duplicate * area for k in kept):
+            kept.append(inst)
+    layers = per_task.get("layer", [])
+    layer_of = {j: layers[i] for i, j in enumerate(match_instances(layers, kept)) if j is not None}
+    garments = [Garment(k + 1, inst.class_name, layer_of[k].class_name if k in layer_of else "unknown",
+                        np.asarray(inst.mask, bool), float(inst.score),
+                        float(layer_of[k].score) if k in layer_of else 0.0)
+                for k, inst in enumerate(kept)]
+    for part in per_task.get("parts", []):
+        mask = np.asarray(part.mask, bool)
+        overlaps = [int((mask & g.mask).sum()) for g in garments]
+        if overlaps and max(overlaps) >= duplicate * max(1, int(mask.sum())):
+            garments[int(np.argmax(overlaps))].parts.append(Part(part.class_name, float(part.score), mask))
+    return garments

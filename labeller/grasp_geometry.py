@@ -1,0 +1,131 @@
+"""Mask geometry for grasp rules: centres, peaks, far corners and axis ends of a region.
+
+Every function works on a bool (h, w) region cropped around one garment and returns
+points as (x, y) float arrays in that crop, at pixel centres (column + 0.5, row + 0.5).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+# Share of the garment's extent along its axis that axis-top steps in from the wide end:
+# about where the collar sits on a flat shirt.
+AXIS_TOP_STEP = 0.12
+# Share of the extent at each end whose width says which end has the shoulders.
+AXIS_END_BAND = 0.2
+
+
+def pixels(region: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel centres (x, y) of the region's pixels."""
+    rows, cols = np.nonzero(region)
+    return np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
+
+
+def centroid(region: np.ndarray) -> np.ndarray:
+    return pixels(region).mean(axis=0)
+
+
+def inside_distance(region: np.ndarray) -> np.ndarray:
+    """Per pixel, the distance to the nearest pixel outside the region (the crop's border
+    counts as outside, so an edge cut by the image is an edge too)."""
+    padded = np.pad(region.astype(np.uint8), 1)
+    return cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
+
+
+def settle(point: np.ndarray, region: np.ndarray, margin: float,
+           distance: np.ndarray | None = None) -> np.ndarray | None:
+    """The region's pixel nearest ``point`` that lies at least ``margin`` inside it, or
+    its innermost pixel when no pixel is that deep; None for an empty region."""
+    distance = inside_distance(region) if distance is None else distance
+    deepest = float(distance.max(initial=0.0))
+    if deepest < 1.0:
+        return None
+    deep = distance >= min(margin, deepest)
+    candidates = pixels(deep)
+    return candidates[int(np.argmin(((candidates - point) ** 2).sum(axis=1)))]
+
+
+def peak(region: np.ndarray) -> np.ndarray | None:
+    """The region's innermost pixel: where most cloth surrounds the gripper."""
+    distance = inside_distance(region)
+    if distance.max(initial=0.0) < 1.0:
+        return None
+    row, col = np.unravel_index(int(np.argmax(distance)), distance.shape)
+    return np.array([col + 0.5, row + 0.5])
+
+
+def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre, major unit vector, minor unit vector) of a point set."""
+    centre = points.mean(axis=0)
+    if len(points) < 3:
+        return centre, np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    _, vectors = np.linalg.eigh(np.cov((points - centre).T))
+    return centre, vectors[:, 1], vectors[:, 0]
+
+
+def farthest(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    return points[int(np.argmax(((points - origin) ** 2).sum(axis=1)))]
+
+
+def far_corners(region: np.ndarray, origin: np.ndarray) -> list[np.ndarray] | None:
+    """Two corners: the region cut in two across its major axis, in each half the pixel
+    farthest from ``origin`` (the garment's centre). Left one first."""
+    points = pixels(region)
+    if len(points) < 2:
+        return None
+    centre, major, _ = principal_axes(points)
+    along = (points - centre) @ major
+    halves = [points[along < 0], points[along >= 0]]
+    if any(len(h) == 0 for h in halves):
+        return None
+    corners = [farthest(h, origin) for h in halves]
+    return sorted(corners, key=lambda p: (p[0], p[1]))
+
+
+def extremes(region: np.ndarray) -> list[np.ndarray] | None:
+    """The region's two end pixels along its major axis, left one first."""
+    points = pixels(region)
+    if len(points) < 2:
+        return None
+    centre, major, _ = principal_axes(points)
+    along = (points - centre) @ major
+    ends = [points[int(np.argmin(along))], points[int(np.argmax(along))]]
+    return sorted(ends, key=lambda p: (p[0], p[1]))
+
+
+def opposite(region: np.ndarray, centre: np.ndarray, point: np.ndarray) -> np.ndarray | None:
+    """The region's pixel reaching farthest from ``centre`` away from ``point``: the other
+    sleeve's end when ``point`` is one sleeve's end."""
+    points = pixels(region)
+    direction = centre - point
+    if len(points) == 0 or not np.any(direction):
+        return None
+    return points[int(np.argmax((points - centre) @ direction))]
+
+
+def axis_top(region: np.ndarray) -> np.ndarray | None:
+    """Where a collar would be from the outline alone: on the major axis, a step in from
+    the end that is wider across (shoulders and sleeves are wider than the hem)."""
+    points = pixels(region)
+    if len(points) < 3:
+        return None
+    centre, major, minor = principal_axes(points)
+    along, across = (points - centre) @ major, (points - centre) @ minor
+    low, high = float(along.min()), float(along.max())
+    band = AXIS_END_BAND * (high - low)
+
+    def width(sel: np.ndarray) -> float:
+        return float(across[sel].max() - across[sel].min()) if sel.any() else 0.0
+
+    top_is_high = width(along >= high - band) >= width(along <= low + band)
+    end = high - AXIS_TOP_STEP * (high - low) if top_is_high else low + AXIS_TOP_STEP * (high - low)
+    return centre + end * major
+
+
+def diagonal(region: np.ndarray) -> float:
+    """The size of a region: its bounding box's diagonal in pixels."""
+    rows, cols = np.nonzero(region)
+    if len(rows) == 0:
+        return 0.0
+    return float(np.hypot(rows.max() - rows.min() + 1, cols.max() - cols.min() + 1))
