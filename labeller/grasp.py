@@ -57,6 +57,7 @@ class GraspProfile:
     margin: float
     min_part_score: float
     actions: tuple[Action, ...]
+    min_garment_score: float = 0.25  # model instances under this are not garments to grasp
 
     def action(self, name: str) -> Action:
         for action in self.actions:
@@ -136,10 +137,11 @@ def parse_profile(data: dict, where: str) -> GraspProfile:
             raise TeelabError(f"{at}: every rule must give {points} point(s)")
         actions.append(Action(entry["name"], points, tuple(entry.get("layers", ["top"])), rules))
     try:
-        margin, min_score = float(data.get("margin", 0.03)), float(data.get("min_part_score", 0.25))
+        numbers = [float(data.get(key, default)) for key, default in
+                   (("margin", 0.03), ("min_part_score", 0.25), ("min_garment_score", 0.25))]
     except (TypeError, ValueError):
-        raise TeelabError(f"{where}: margin and min_part_score are numbers") from None
-    return GraspProfile(str(data.get("profile", "custom")), margin, min_score, tuple(actions))
+        raise TeelabError(f"{where}: margin, min_part_score and min_garment_score are numbers") from None
+    return GraspProfile(str(data.get("profile", "custom")), numbers[0], numbers[1], tuple(actions), numbers[2])
 
 
 def load_profile(path: Path | None = None, workspace: Path | None = None) -> GraspProfile:
@@ -188,9 +190,10 @@ class _Frame:
         self.y0, self.x0 = int(rows.min()), int(cols.min())
         self.crop = (slice(self.y0, int(rows.max()) + 1), slice(self.x0, int(cols.max()) + 1))
         self.region = region[self.crop]
-        self.margin = max(1.0, margin_share * geo.diagonal(self.region))
+        size = float(np.hypot(rows.max() - self.y0 + 1, cols.max() - self.x0 + 1))  # geo.diagonal
+        self.margin = max(1.0, margin_share * size)
         self.distance = geo.inside_distance(self.region)
-        self.centre = geo.centroid(self.region)
+        self.centre = np.array([cols.mean() - self.x0 + 0.5, rows.mean() - self.y0 + 0.5])
 
     def cut(self, mask: np.ndarray) -> np.ndarray:
         return mask[self.crop] & self.region
@@ -238,7 +241,7 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     frame = _Frame(region, profile.margin)
     wanted = sorted((p for p in garment.parts if p.name == rule.part), key=lambda p: -p.score)
     cut = [(p, frame.cut(p.mask)) for p in wanted]
-    seen = [(p, m) for p, m in cut if m.sum() >= MIN_PIXELS]
+    seen = [(p, m) for p, m in cut if np.count_nonzero(m) >= MIN_PIXELS]
     usable = [(p, m) for p, m in seen if p.score >= profile.min_part_score]
     base = garment.score * garment.layer_score
     prefix = f"{action.name}: {garment.state}"
@@ -277,7 +280,7 @@ def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
     proposals = []
     for garment, region in zip(items, regions, strict=True):
         rule = act.rule_for(garment.state)
-        if rule is None or garment.layer not in act.layers or region.sum() < MIN_PIXELS:
+        if rule is None or garment.layer not in act.layers or np.count_nonzero(region) < MIN_PIXELS:
             continue
         proposal = _propose_one(garment, region, rule, act, profile, fallback)
         if proposal is not None:
@@ -285,28 +288,31 @@ def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
     return sorted(proposals, key=lambda p: -p.score)
 
 
-def garments_from_predictions(per_task: dict, duplicate: float = 0.5) -> list[Garment]:
+def garments_from_predictions(per_task: dict, min_score: float = 0.25, duplicate: float = 0.5) -> list[Garment]:
     """The model's ``{task: [Instance]}`` of one image as garments: each state instance
     (tables left out) with the layer instance of the same shape and the parts lying
-    mostly inside it. A garment whose mask lies mostly inside a better-scored one is the
-    same cloth under another class and is dropped."""
+    mostly inside it, all scored at least ``min_score``. A garment whose mask lies mostly
+    inside a better-scored one is the same cloth under another class and is dropped."""
     from model.predictor import match_instances
 
-    states = sorted((i for i in per_task.get("state", []) if i.class_name != "table"), key=lambda i: -i.score)
+    def sure(task: str) -> list:
+        return sorted((i for i in per_task.get(task, []) if i.score >= min_score), key=lambda i: -i.score)
+
+    states = [i for i in sure("state") if i.class_name != "table"]
     kept: list = []
     for inst in states:
-        area = max(1, int(inst.mask.sum()))
-        if all((inst.mask & k.mask).sum() <= duplicate * area for k in kept):
+        area = max(1, int(np.count_nonzero(inst.mask)))
+        if all(np.count_nonzero(inst.mask & k.mask) <= duplicate * area for k in kept):
             kept.append(inst)
-    layers = per_task.get("layer", [])
+    layers = sure("layer")
     layer_of = {j: layers[i] for i, j in enumerate(match_instances(layers, kept)) if j is not None}
     garments = [Garment(k + 1, inst.class_name, layer_of[k].class_name if k in layer_of else "unknown",
                         np.asarray(inst.mask, bool), float(inst.score),
                         float(layer_of[k].score) if k in layer_of else 0.0)
                 for k, inst in enumerate(kept)]
-    for part in per_task.get("parts", []):
+    for part in sure("parts"):
         mask = np.asarray(part.mask, bool)
-        overlaps = [int((mask & g.mask).sum()) for g in garments]
-        if overlaps and max(overlaps) >= duplicate * max(1, int(mask.sum())):
+        overlaps = [int(np.count_nonzero(mask & g.mask)) for g in garments]
+        if overlaps and max(overlaps) >= duplicate * max(1, int(np.count_nonzero(mask))):
             garments[int(np.argmax(overlaps))].parts.append(Part(part.class_name, float(part.score), mask))
     return garments

@@ -23,7 +23,10 @@ def pixels(region: np.ndarray) -> np.ndarray:
 
 
 def centroid(region: np.ndarray) -> np.ndarray:
-    return pixels(region).mean(axis=0)
+    m = cv2.moments(region.view(np.uint8), binaryImage=True)
+    if m["m00"] == 0:
+        return np.zeros(2)
+    return np.array([m["m10"] / m["m00"] + 0.5, m["m01"] / m["m00"] + 0.5])
 
 
 def inside_distance(region: np.ndarray) -> np.ndarray:
@@ -42,6 +45,9 @@ def settle(point: np.ndarray, region: np.ndarray, margin: float,
     if deepest < 1.0:
         return None
     deep = distance >= min(margin, deepest)
+    col, row = int(np.clip(point[0], 0, deep.shape[1] - 1)), int(np.clip(point[1], 0, deep.shape[0] - 1))
+    if deep[row, col]:  # already deep enough: the usual case, and no search
+        return np.array([col + 0.5, row + 0.5])
     candidates = pixels(deep)
     return candidates[int(np.argmin(((candidates - point) ** 2).sum(axis=1)))]
 

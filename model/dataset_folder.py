@@ -18,6 +18,9 @@ from model.errors import TeelabError
 IMAGES_DIR = "images"
 SPLITS = ("train", "val", "test")
 TRAIN_PERCENT = 80
+# Grasp points (COCO keypoints, DESIGN section 2) are derived from the other tasks'
+# instances by rules, never learnt: their file is not a task for training or mAP.
+GRASP_TASK = "grasp"
 
 
 def task_file(folder: Path, task: str) -> Path:
@@ -79,11 +82,11 @@ def read_json(path: Path) -> Any:
 
 
 def find_tasks(folder: Path) -> list[str]:
-    """Task names with a COCO file in ``folder`` (``export.json`` and the like excluded)."""
+    """Task names with a COCO file in ``folder`` (``export.json``, ``grasp.json`` and the like excluded)."""
     folder = Path(folder)
     names = []
     for path in sorted(folder.glob("*.json")):
-        if path.name.startswith("."):
+        if path.name.startswith(".") or path.stem == GRASP_TASK:
             continue
         head = read_json(path)
         if isinstance(head, dict) and isinstance(head.get("images"), list) \

@@ -3,10 +3,12 @@
 import argparse
 import json
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
 from app.argtypes import add_prediction_arguments, comma_list, image_size
+from model import dataset_folder as df
 from model.data_index import DataWarning
 from model.evaluate import evaluate_folders
 
@@ -26,12 +28,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    with warnings.catch_warnings(record=True) as caught:
+    grasp = df.task_file(args.data, df.GRASP_TASK).is_file()
+    with warnings.catch_warnings(record=True) as caught, tempfile.TemporaryDirectory() as tmp:
         warnings.simplefilter("always")
         if args.predictions is not None:
             report = evaluate_folders(args.data, args.predictions, split=args.split, tasks=args.tasks)
         else:
-            report = _evaluate_weights(args)
+            report = _evaluate_weights(args, Path(tmp) if grasp else None)
+        if grasp:  # grasp proposals are built from the predictions the mAP scored
+            from labeller.grasp_eval import evaluate_grasp
+
+            report["grasp"] = evaluate_grasp(args.data, args.predictions or Path(tmp), args.split)
     for warning in caught:
         if issubclass(warning.category, DataWarning):
             print(f"teelab: warning: {warning.message}", file=sys.stderr)
@@ -39,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate_weights(args: argparse.Namespace) -> dict:
+def _evaluate_weights(args: argparse.Namespace, out: Path | None = None) -> dict:
     """Runs the checkpoint over the split, then scores it like ``--predictions`` does.
 
     conf 0.001 and the 100 best per image: mAP wants the low-score tail, and COCOeval
@@ -50,7 +57,7 @@ def _evaluate_weights(args: argparse.Namespace) -> dict:
 
     predictor = predictor_from_args(args)
     return evaluate_model(predictor.predict, list(predictor.specs.values()), args.data,
-                          args.split, args.tasks)
+                          args.split, args.tasks, out=out)
 
 
 def _garment_lines(garments: dict | None) -> list[str]:
@@ -86,4 +93,8 @@ def format_report(report: dict) -> str:
             lines.append(f"  {label:<14}{cells[0]:>11}{cells[1]:>14}{cells[2]:>12}{cells[3]:>15}")
         lines += _garment_lines(task.get("garments"))
     lines.append(f"fps: {report['fps']:.1f}" if report.get("fps") else "fps: not measured (predictions folder)")
+    if "grasp" in report:
+        from labeller.grasp_eval import format_grasp
+
+        lines += format_grasp(report["grasp"])
     return "\n".join(lines)

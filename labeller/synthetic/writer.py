@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from labeller.synthetic.grasp_truth import GraspTruth
 from labeller.synthetic.labels import (
     CONVENTIONS,
     MAP_CLASS,
@@ -105,6 +106,7 @@ class DatasetWriter:
         self.annotations: dict[str, list] = {task: [] for task in ("state", "layer", "parts")}
         self.next_garment = 1
         self.next_part = 1
+        self.grasp = GraspTruth()
         (self.out / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
 
     def add(self, scene: Scene, file_name: str, image_id: int) -> list[dict]:
@@ -141,6 +143,7 @@ class DatasetWriter:
                 parts_known = False
                 continue
             codes = np.where(mask, scene.parts[self.convention][box], 0)
+            self.grasp.add(image_id, ann_id, garment.state, garment.layer, box, mask, codes)
             for code in MAP_CODES:
                 part = _shape(smooth_mask(codes == code), box)
                 if part is not None:
@@ -168,6 +171,7 @@ class DatasetWriter:
                 info["parts_convention"] = self.convention
             write_json_atomic(task_file(self.out, task),
                               coco_document(self.images[task], self.annotations[task], classes[task], info))
+        self.grasp.write(self.out, self.images["parts"], self.info)
         return {task: len(anns) for task, anns in self.annotations.items()}
 
 
