@@ -75,18 +75,16 @@ def farthest(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
 
 
 def far_corners(region: np.ndarray, origin: np.ndarray) -> list[np.ndarray] | None:
-    """Two corners: the region cut in two across its major axis, in each half the pixel
-    farthest from ``origin`` (the garment's centre). Left one first."""
+    """Two corners: the region's pixel farthest from ``origin`` (the garment's centre), then
+    the one farthest from both ``origin`` and that first corner (the hem's other corner,
+    not the first one's neighbour on the half line). Left one first."""
     points = pixels(region)
     if len(points) < 2:
         return None
-    centre, major, _ = principal_axes(points)
-    along = (points - centre) @ major
-    halves = [points[along < 0], points[along >= 0]]
-    if any(len(h) == 0 for h in halves):
-        return None
-    corners = [farthest(h, origin) for h in halves]
-    return sorted(corners, key=lambda p: (p[0], p[1]))
+    reach = np.sqrt(((points - origin) ** 2).sum(axis=1))
+    first = points[int(np.argmax(reach))]
+    second = points[int(np.argmax(reach + np.sqrt(((points - first) ** 2).sum(axis=1))))]
+    return sorted([first, second], key=lambda p: (p[0], p[1]))
 
 
 def extremes(region: np.ndarray) -> list[np.ndarray] | None:

@@ -125,6 +125,6 @@ def _finish(args: argparse.Namespace, report) -> int:
     else:
         counts = result["annotations"]
         print(f"wrote {result['written']} images to {args.out} ({counts['state']} state, "
-              f"{counts['layer']} layer, {counts['parts']} parts annotations); "
+              f"{counts['layer']} layer, {counts['parts']} parts, {counts.get('grasp', 0)} grasp annotations); "
               f"{result['skipped']} skipped, {result['refused']} refused")
     return 0

@@ -18,6 +18,7 @@ import numpy as np
 
 from labeller.grasp import Garment, GraspProfile, Part, load_profile, propose
 from labeller.synthetic.labels import MAP_CLASS
+from labeller.synthetic.polygons import smooth_mask
 from model.dataset_folder import GRASP_TASK, coco_document, task_file, write_json_atomic
 
 
@@ -38,7 +39,8 @@ class GraspTruth:
     def add(self, image_id: int, ann_id: int, state: str, layer: str, box: tuple[slice, slice],
             mask: np.ndarray, codes: np.ndarray) -> None:
         """One garment: its visible ``mask`` and part ``codes`` (labels.MAP_*) cut out at ``box``."""
-        parts = [Part(MAP_CLASS[int(code)], 1.0, codes == code) for code in np.unique(codes) if code]
+        # Smoothed as the writer smooths parts.json's shapes, so truth and labels agree.
+        parts = [Part(MAP_CLASS[int(code)], 1.0, smooth_mask(codes == code)) for code in np.unique(codes) if code]
         garment = Garment(ann_id, state, layer, mask, parts=parts)
         x0, y0 = box[1].start, box[0].start
         bbox = [float(x0), float(y0), float(mask.shape[1]), float(mask.shape[0])]

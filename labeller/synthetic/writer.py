@@ -171,8 +171,9 @@ class DatasetWriter:
                 info["parts_convention"] = self.convention
             write_json_atomic(task_file(self.out, task),
                               coco_document(self.images[task], self.annotations[task], classes[task], info))
-        self.grasp.write(self.out, self.images["parts"], self.info)
-        return {task: len(anns) for task, anns in self.annotations.items()}
+        counts = {task: len(anns) for task, anns in self.annotations.items()}
+        counts["grasp"] = self.grasp.write(self.out, self.images["parts"], self.info)
+        return counts
 
 
 def prepare_out(out: Path, force: bool) -> None:
