@@ -6,8 +6,9 @@ layer and state) and where to take hold: a part's centre (``centre``), its inner
 point (``peak``), the ends of its instances (``ends``: one per sleeve) or its two far
 corners (``far-corners``). Where that part is missing or scored under
 ``min_part_score``, the action's ``fallback`` reads the garment's mask instead
-(``axis-top``, ``peak``, ``extremes``, ``far-corners``) and the proposal's ``rule``
-says so.
+(``axis-top``, ``peak``, ``extremes``, ``far-corners``; ``halves-top`` first tries the
+top and bottom halves, the model's surest parts, and then ``axis-top``) and the
+proposal's ``rule`` says so.
 
 :func:`propose` is pure: the instances of one image in, proposals out. A point always
 lies on the garment's *visible* region (pixels another garment claims are taken away
@@ -28,7 +29,7 @@ from model.errors import TeelabError
 PROFILE_FILE = Path(__file__).resolve().parents[1] / "static" / "schema" / "grasp-tshirt.json"
 WORKSPACE_PROFILE = "grasp-profile.json"
 TAKES = {"centre": 1, "peak": 1, "ends": 2, "far-corners": 2}
-FALLBACKS = {"axis-top": 1, "peak": 1, "extremes": 2, "far-corners": 2}
+FALLBACKS = {"halves-top": 1, "axis-top": 1, "peak": 1, "extremes": 2, "far-corners": 2}
 MIN_PIXELS = 9  # a visible region smaller than this gives no grasp
 
 
@@ -222,18 +223,35 @@ def _take(take: str, frame: _Frame, regions: list[np.ndarray]) -> list[np.ndarra
     return geo.far_corners(regions[0], frame.centre)
 
 
-def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray]) -> list[np.ndarray | None] | None:
+def _best_part(garment: Garment, name: str, frame: _Frame, min_score: float) -> tuple[Part, np.ndarray] | None:
+    """The best-scored ``name`` part that is seen (cut to the visible region) and sure enough."""
+    for part in sorted((p for p in garment.parts if p.name == name), key=lambda p: -p.score):
+        mask = frame.cut(part.mask)
+        if part.score >= min_score and np.count_nonzero(mask) >= MIN_PIXELS:
+            return part, mask
+    return None
+
+
+def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray], garment: Garment,
+              profile: GraspProfile) -> tuple[list[np.ndarray | None] | None, list[Part], str]:
+    """(points, parts used, what they came from) of a fallback."""
     region = frame.region
+    if fallback == "halves-top":
+        halves = [_best_part(garment, n, frame, profile.min_part_score) for n in ("top-half", "bottom-half")]
+        if all(halves):
+            (top, top_mask), (bottom, bottom_mask) = halves
+            return [geo.beyond(top_mask, bottom_mask)], [top, bottom], "halves-top of top-half and bottom-half"
+        fallback = "axis-top"
     if fallback == "axis-top":
-        return [geo.axis_top(region)]
+        return [geo.axis_top(region)], [], "axis-top of garment mask"
     if fallback == "peak":
-        return [geo.peak(region)]
+        return [geo.peak(region)], [], "peak of garment mask"
     if fallback == "extremes" and found:  # one sleeve seen: the other end lies across from it
         end = geo.farthest(geo.pixels(found[0]), frame.centre)
-        return [end, geo.opposite(region, frame.centre, end)]
+        return [end, geo.opposite(region, frame.centre, end)], [], "extremes of garment mask"
     if fallback == "extremes":
-        return geo.extremes(region)
-    return geo.far_corners(region, frame.centre)
+        return geo.extremes(region), [], "extremes of garment mask"
+    return geo.far_corners(region, frame.centre), [], "far-corners of garment mask"
 
 
 def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Action, profile: GraspProfile,
@@ -260,12 +278,13 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     else:
         why = f"no visible {rule.part}"
     found = [m for _, m in usable] if rule.fallback == "extremes" else []
-    placed = frame.place(_fallback(rule.fallback, frame, found) or [None])
+    points, used, source = _fallback(rule.fallback, frame, found, garment, profile)
+    placed = frame.place(points or [None])
     if placed is None:
         return None
-    score = base * float(np.prod([p.score for p, _ in usable[:1]])) if found else base
-    return Proposal(action.name, placed, garment.id, score,
-                    f"{prefix}, fallback {rule.fallback} of garment mask ({why})", fallback=True)
+    used = used + [p for p, _ in usable[:1]] if found else used
+    score = base * float(np.prod([p.score for p in used]))
+    return Proposal(action.name, placed, garment.id, score, f"{prefix}, fallback {source} ({why})", fallback=True)
 
 
 def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,

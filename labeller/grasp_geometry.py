@@ -14,6 +14,10 @@ import numpy as np
 AXIS_TOP_STEP = 0.12
 # Share of the extent at each end whose width says which end has the shoulders.
 AXIS_END_BAND = 0.2
+# The collar's centre lies this share of the way from the bottom half's centre to the top
+# half's, beyond the top half's centre (flat shirt: halves' centres at 0.24 and 0.75 of
+# the body length, the collar's at about 0.05).
+HALVES_STEP = 0.37
 
 
 def pixels(region: np.ndarray) -> np.ndarray:
@@ -125,6 +129,13 @@ def axis_top(region: np.ndarray) -> np.ndarray | None:
     top_is_high = width(along >= high - band) >= width(along <= low + band)
     end = high - AXIS_TOP_STEP * (high - low) if top_is_high else low + AXIS_TOP_STEP * (high - low)
     return centre + end * major
+
+
+def beyond(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+    """Where the collar would be from the two halves: past the top half's centre, away
+    from the bottom half's."""
+    upper = centroid(top)
+    return upper + HALVES_STEP * (upper - centroid(bottom))
 
 
 def diagonal(region: np.ndarray) -> float:

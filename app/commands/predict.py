@@ -27,12 +27,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", type=Path, metavar="SRC", help="folder of images (or a dataset folder)")
     p.add_argument("--weights", type=Path, required=True, metavar="CKPT",
                    help="checkpoint: NAME.safetensors beside NAME.json")
-    p.add_argument("--out", type=Path, required=True, help="predictions folder to write")
+    p.add_argument("--out", type=Path, required=True,
+                   help="predictions folder to write (with --grasp: a JSON-lines file)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--imgsz", type=image_size, help="inference size (default: the checkpoint's)")
     p.add_argument("--tasks", type=comma_list, help="tasks to predict (default: all of the model's)")
     p.add_argument("--batch", type=positive_int, default=4)
     add_prediction_arguments(p)
+    p.add_argument("--grasp", metavar="ACTION", help="write grasp proposals for ACTION (pick-top, spread, "
+                   "fold-across), one JSON line per image, instead of a predictions folder")
+    p.add_argument("--grasp-profile", type=Path, metavar="FILE", help="grasp profile (default: the shipped one)")
     p.add_argument("--force", action="store_true", help="write into a non-empty OUT")
     p.add_argument("--json", action="store_true")
 
@@ -80,6 +84,10 @@ def run(args: argparse.Namespace) -> int:
     paths = list_images(folder)
     if not paths:
         raise TeelabError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+    if args.grasp:
+        from app.commands.grasp_lines import write_grasp_lines
+
+        return write_grasp_lines(args, folder, paths)
     check_out(args.out, args.force)
     predictor = predictor_from_args(args)
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]

@@ -108,13 +108,24 @@ def test_two_sleeves_give_both_sleeve_ends():
     assert proposal.score == pytest.approx(0.95 * 0.9 * 0.7 * 0.6)
 
 
-def test_low_score_collar_falls_back_and_says_why():
+def test_low_score_collar_falls_back_to_the_halves_and_says_why():
     shirt = flat_shirt(collar_score=0.1)
     (proposal,) = propose([shirt], PROFILE, "pick-top")
     assert proposal.fallback and "collar score 0.10 < 0.25" in proposal.rule
+    assert "halves-top of top-half and bottom-half" in proposal.rule
+    assert proposal.score == pytest.approx(0.95 * 0.9 * 0.8 * 0.8)
+    # past the top half's centre (y 140), away from the bottom half's (y 220): near the neck
+    x, y = proposal.points[0]
+    assert abs(x - 150) < 3 and 100 < y < 125
+
+
+def test_without_collar_and_halves_the_mask_axis_finds_the_shoulder_end():
+    shirt = flat_shirt()
+    shirt.parts = [p for p in shirt.parts if p.name == "sleeve"]
+    (proposal,) = propose([shirt], PROFILE, "pick-top")
+    assert "axis-top of garment mask (no visible collar)" in proposal.rule
     assert proposal.score == pytest.approx(0.95 * 0.9)
-    # axis-top lands on the shoulder end of the shirt, not the hem end
-    assert proposal.points[0][1] < 180
+    assert proposal.points[0][1] < 180  # the shoulder end of the shirt, not the hem end
 
 
 def test_fold_across_takes_the_hem_corners():
