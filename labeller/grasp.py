@@ -31,6 +31,7 @@ WORKSPACE_PROFILE = "grasp-profile.json"
 TAKES = {"centre": 1, "peak": 1, "ends": 2, "far-corners": 2}
 FALLBACKS = {"halves-top": 1, "axis-top": 1, "peak": 1, "extremes": 2, "far-corners": 2}
 MIN_PIXELS = 9  # a visible region smaller than this gives no grasp
+PART_FLOOR = 0.05  # parts under this score are not even named as seen-but-unsure
 
 
 @dataclass(frozen=True)
@@ -307,15 +308,18 @@ def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
     return sorted(proposals, key=lambda p: -p.score)
 
 
-def garments_from_predictions(per_task: dict, min_score: float = 0.25, duplicate: float = 0.5) -> list[Garment]:
+def garments_from_predictions(per_task: dict, min_score: float = 0.25, min_part: float = PART_FLOOR,
+                              duplicate: float = 0.5) -> list[Garment]:
     """The model's ``{task: [Instance]}`` of one image as garments: each state instance
-    (tables left out) with the layer instance of the same shape and the parts lying
-    mostly inside it, all scored at least ``min_score``. A garment whose mask lies mostly
-    inside a better-scored one is the same cloth under another class and is dropped."""
+    (tables left out) with the layer instance of the same shape, both scored at least
+    ``min_score``, and the parts scored at least ``min_part`` lying mostly inside it (the
+    rules judge a part's score themselves). A garment whose mask lies mostly inside a
+    better-scored one is the same cloth under another class and is dropped."""
     from model.predictor import match_instances
 
     def sure(task: str) -> list:
-        return sorted((i for i in per_task.get(task, []) if i.score >= min_score), key=lambda i: -i.score)
+        floor = min_part if task == "parts" else min_score
+        return sorted((i for i in per_task.get(task, []) if i.score >= floor), key=lambda i: -i.score)
 
     states = [i for i in sure("state") if i.class_name != "table"]
     kept: list = []

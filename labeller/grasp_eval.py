@@ -7,7 +7,8 @@ Per action:
 - ``wrong_share``: the share of proposals whose points are not all on one garment that
   the action takes (on the table, across two garments, or on a garment the truth does
   not grasp for this action, e.g. an occluded one for ``pick-top``);
-- ``occluded_share``: the share of proposals on an occluded garment (layer truth).
+- ``occluded_share``: the share of proposals on an occluded garment (layer truth);
+- ``reached``: how many true garments got any proposal at all (PCK's recall part).
 Each is given with the profile's mask fallback (``with_fallback``) and without it
 (``parts_only``), and PCK per state of the true garment.
 
@@ -85,13 +86,13 @@ def _close(points: list, truth: list, tolerance: float) -> bool:
 class _Tally:
     def __init__(self) -> None:
         self.garments: dict[str, list[int]] = {}  # state -> [true garments, matched]
-        self.proposals = self.wrong = self.occluded = 0
+        self.proposals = self.wrong = self.occluded = self.reached = 0
 
     def to_json(self) -> dict:
         total = [sum(v[0] for v in self.garments.values()), sum(v[1] for v in self.garments.values())]
         share = (lambda n: n / self.proposals) if self.proposals else (lambda n: 0.0)
         return {"pck": total[1] / total[0] if total[0] else 0.0, "garments": total[0], "matched": total[1],
-                "proposals": self.proposals, "wrong_share": share(self.wrong),
+                "reached": self.reached, "proposals": self.proposals, "wrong_share": share(self.wrong),
                 "occluded_share": share(self.occluded),
                 "per_state": {s: {"pck": m / n if n else 0.0, "garments": n}
                               for s, (n, m) in sorted(self.garments.items())}}
@@ -118,6 +119,7 @@ def _score(tally: _Tally, proposals: list[Proposal], truth: dict[int, dict], own
         row = tally.garments.setdefault(ann.get("state", "?"), [0, 0])
         row[0] += 1
         tolerance = PCK_SHARE * sizes[garment]
+        tally.reached += garment in hits
         row[1] += any(_close(p, points, tolerance) for p in hits.get(garment, []))
 
 
@@ -176,7 +178,7 @@ def format_grasp(report: dict) -> list[str]:
     for action, modes in report["actions"].items():
         for mode, row in modes.items():
             states = "  ".join(f"{s} {v['pck']:.2f} ({v['garments']})" for s, v in row["per_state"].items())
-            lines.append(f"  {action:<12}{mode:<14} PCK {row['pck']:.3f} ({row['matched']}/{row['garments']})"
-                         f"  proposals {row['proposals']}  wrong {row['wrong_share']:.3f}"
+            lines.append(f"  {action:<12}{mode:<14} PCK {row['pck']:.3f} ({row['matched']}/{row['garments']},"
+                         f" {row['reached']} with a proposal)  proposals {row['proposals']}  wrong {row['wrong_share']:.3f}"
                          f"  occluded {row['occluded_share']:.3f}   {states}")
     return lines

@@ -248,7 +248,7 @@ def test_same_seed_gives_the_same_bytes(tmp_path):
     for folder, seed in ((first, 5), (second, 5), (other, 6)):
         generate_dataset(folder, 12, seed=seed, imgsz=IMGSZ)
     files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
-    assert len(files) == 12 + 3
+    assert len(files) == 12 + 4  # state, layer, parts and grasp.json
     assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
     for rel in files:
         assert (first / rel).read_bytes() == (second / rel).read_bytes(), rel
