@@ -35,10 +35,12 @@ def run(args: argparse.Namespace) -> int:
             report = evaluate_folders(args.data, args.predictions, split=args.split, tasks=args.tasks)
         else:
             report = _evaluate_weights(args, Path(tmp) if grasp else None)
-        if grasp:  # grasp proposals are built from the predictions the mAP scored
+        predicted = args.predictions or Path(tmp)
+        # Grasp proposals are built from the predictions the mAP scored, if they have garments.
+        if grasp and df.task_file(predicted, "state").is_file():
             from labeller.grasp_eval import evaluate_grasp
 
-            report["grasp"] = evaluate_grasp(args.data, args.predictions or Path(tmp), args.split)
+            report["grasp"] = evaluate_grasp(args.data, predicted, args.split)
     for warning in caught:
         if issubclass(warning.category, DataWarning):
             print(f"teelab: warning: {warning.message}", file=sys.stderr)

@@ -105,3 +105,13 @@ def test_a_predictions_folder_without_state_is_one_error(synth, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(TeelabError, match="no state.json"):
         evaluate_grasp(out, tmp_path / "empty", split="all")
+
+
+def test_eval_of_layer_alone_skips_grasp(synth, tmp_path):
+    out, _ = synth
+    (tmp_path / "layer-only").mkdir()
+    df.write_json_atomic(df.task_file(tmp_path / "layer-only", "layer"), as_predictions(load(out, "layer")))
+    done = run_teelab("eval", "--data", out, "--predictions", tmp_path / "layer-only", "--split", "all", "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert set(report["tasks"]) == {"layer"} and "grasp" not in report
