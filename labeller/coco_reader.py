@@ -94,7 +94,8 @@ def read_task_files(schema: Schema, folder: Path, refused: list[tuple[str, str]]
     out, so that their task counts as unlabelled rather than as negatives."""
     tasks = {}
     for path in sorted(Path(folder).glob("*.json")):
-        if path.name.startswith(".") or path.name == "export.json":
+        # grasp.json (synth's grasp truth) is derived from the other tasks, not stored.
+        if path.name.startswith(".") or path.name == "export.json" or path.stem == dsf.GRASP_TASK:
             continue
         if path.stem not in schema.names:
             refused.append((path.name, f"task {path.stem!r} is not in the schema "

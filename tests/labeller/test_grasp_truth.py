@@ -115,3 +115,11 @@ def test_eval_of_layer_alone_skips_grasp(synth, tmp_path):
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert set(report["tasks"]) == {"layer"} and "grasp" not in report
+
+
+def test_importing_a_synth_folder_refuses_nothing(synth):
+    out, _ = synth
+    done = run_teelab("import", out.name, "--workspace", "ws", "--json", cwd=out.parent)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["refused"] == 0 and "grasp" not in done.stderr, (report, done.stderr)
