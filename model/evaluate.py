@@ -228,10 +228,13 @@ def _instance_annotation(inst, task_type: str, height: int, width: int) -> dict:
     ann = {"category_id": int(inst.class_id) + 1, "bbox": [x1, y1, x2 - x1, y2 - y1],
            "score": float(inst.score), "iscrowd": 0, "area": (x2 - x1) * (y2 - y1)}
     if task_type == "segment":
-        mask = getattr(inst, "mask", None)
-        polygon = getattr(inst, "polygon", None)
-        if mask is not None:
-            rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
+        # The Predictor's Instance makes its RLE from its box's window; read it first.
+        rle = getattr(inst, "rle", None)
+        mask = getattr(inst, "mask", None) if rle is None else None
+        polygon = getattr(inst, "polygon", None) if rle is None else None
+        if rle is not None or mask is not None:
+            if rle is None:
+                rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
             ann["segmentation"] = {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")}
             ann["area"] = float(mask_utils.area(rle))
         elif polygon is not None and len(polygon) >= 3:

@@ -3,7 +3,8 @@
 Steps per image and task: keep each anchor's best class, drop scores under ``conf``,
 keep the ``max_candidates`` best, run greedy NMS (class-aware by default), keep
 ``max_det``. Masks are decoded from the prototypes straight onto the original image's
-pixel grid, in one bilinear resample that also undoes the letterbox.
+pixel grid, in one bilinear resample that also undoes the letterbox, and only inside
+each instance's box (see :mod:`model.mask_crops`).
 """
 
 from __future__ import annotations
@@ -13,9 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from model.box_ops import bbox_iou, box_interior
+from model.mask_crops import MaskCrop, largest_outline
 
 
 @dataclass
@@ -39,17 +39,25 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float,
 
     Walks the boxes from the highest score down, keeping a box unless its IoU with an
     already kept box is above ``iou_threshold``. Returns the kept indices (best first).
-    Costs O(N) memory and one vectorised step per kept box.
+    Costs O(N) memory and one vectorised step per kept box, in NumPy: at a thousand
+    candidates a step is a few microseconds there, against tens for torch's per-op cost.
+    IoU is :func:`model.box_ops.bbox_iou`'s, in the same float32 order of operations.
     """
     order = scores.argsort(descending=True)
-    kept = []
-    while order.numel() and (max_keep is None or len(kept) < max_keep):
-        best, rest = order[0], order[1:]
-        kept.append(best)
-        order = rest[bbox_iou(boxes[best][None], boxes[rest]) <= iou_threshold]
-    if not kept:
-        return torch.zeros(0, dtype=torch.long, device=boxes.device)
-    return torch.stack(kept)
+    eps = np.float32(1e-7)
+    x1, y1, x2, y2 = boxes[order].detach().cpu().float().numpy().T
+    areas = (x2 - x1) * (y2 - y1 + eps)
+    remaining = np.arange(len(order))
+    kept: list[int] = []
+    while remaining.size and (max_keep is None or len(kept) < max_keep):
+        best, rest = remaining[0], remaining[1:]
+        kept.append(int(best))
+        width = np.minimum(x2[best], x2[rest]) - np.maximum(x1[best], x1[rest])
+        height = np.minimum(y2[best], y2[rest]) - np.maximum(y1[best], y1[rest])
+        inter = width.clip(min=0) * height.clip(min=0)
+        iou = inter / (areas[best] + areas[rest] - inter + eps)
+        remaining = rest[iou <= iou_threshold]
+    return order[torch.tensor(kept, dtype=torch.long, device=order.device)]
 
 
 def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor,
@@ -91,56 +99,70 @@ def select_detections(output: dict, conf: float = 0.25, iou: float = 0.7, max_de
 def decode_masks(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,
                  input_shape: tuple[int, int], orig_shape: tuple[int, int], ratio: float,
                  pad: tuple[float, float], threshold: float = 0.5) -> torch.Tensor:
-    """Instance masks on the original image.
+    """The masks of :func:`decode_mask_crops` as one (n, h, w) bool tensor."""
+    crops = decode_mask_crops(proto, coef, boxes, input_shape, orig_shape, ratio, pad, threshold)
+    full = np.stack([crop.full() for crop in crops]) if crops else np.zeros((0, *orig_shape), bool)
+    return torch.from_numpy(full).to(proto.device)
+
+
+def decode_mask_crops(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,
+                      input_shape: tuple[int, int], orig_shape: tuple[int, int], ratio: float,
+                      pad: tuple[float, float], threshold: float = 0.5) -> list[MaskCrop]:
+    """Instance masks on the original image, each as the window of its box.
 
     proto (32, mh, mw) prototypes of one image; coef (n, 32) mask coefficients; boxes
     (n, 4) xyxy in ORIGINAL pixels; input_shape (H, W) of the letterboxed input; orig_shape
-    (h, w); ratio and pad of the letterbox. Returns (n, h, w) bool.
+    (h, w); ratio and pad of the letterbox.
 
-    The probability map sigmoid(coef @ proto) is sampled bilinearly at the centre of each
-    original pixel inside the instance's box (a pixel whose centre is outside stays False),
-    mapped through the letterbox: input = original * ratio + pad, proto = input * mh / H.
-    Only the boxes' pixels are computed, so a large photo costs its boxes, not n * h * w.
+    The probability maps sigmoid(coef @ proto) of all instances come from one matrix
+    product. Each is sampled bilinearly (grid_sample's align_corners=False, border
+    padding) at the centre of every original pixel inside the instance's box, mapped
+    through the letterbox: input = original * ratio + pad, proto = input * mh / H. A
+    pixel whose centre is outside the box stays False.
+
+    The sampling is an affine map, so one ``cv2.warpAffine`` per instance fills its
+    window. OpenCV rounds bilinear positions to 1/32 of a prototype cell; against exact
+    sampling that flips about one pixel in ten million.
     """
-    height, width = orig_shape
-    masks = torch.zeros((coef.shape[0], height, width), dtype=torch.bool, device=proto.device)
-    if coef.shape[0] == 0:
-        return masks
+    count = coef.shape[0]
+    if count == 0:
+        return []
     num_protos, mask_h, mask_w = proto.shape
-    probs = (coef.float() @ proto.float().view(num_protos, -1)).sigmoid().view(-1, 1, mask_h, mask_w)
-    scale_x, scale_y = mask_w / input_shape[1], mask_h / input_shape[0]
-    for k, (x1, y1, x2, y2) in enumerate(boxes.tolist()):
-        col0, col1 = max(0, int(np.ceil(x1 - 0.5))), min(width, int(np.ceil(x2 - 0.5)))
-        row0, row1 = max(0, int(np.ceil(y1 - 0.5))), min(height, int(np.ceil(y2 - 0.5)))
+    probs = (coef.float() @ proto.float().view(num_protos, -1)).sigmoid()
+    probs = probs.view(count, mask_h, mask_w).cpu().numpy()
+    scale_x, scale_y = ratio * mask_w / input_shape[1], ratio * mask_h / input_shape[0]
+    crops = []
+    for k, (col0, row0, col1, row1) in enumerate(_pixel_windows(boxes, orig_shape).tolist()):
         if col1 <= col0 or row1 <= row0:
+            crops.append(MaskCrop.empty(orig_shape))
             continue
-        cols = torch.arange(col0, col1, device=proto.device, dtype=torch.float32) + 0.5
-        rows = torch.arange(row0, row1, device=proto.device, dtype=torch.float32) + 0.5
-        # Continuous proto coordinates -> grid_sample's [-1, 1] (align_corners=False).
-        grid_x = ((cols * ratio + pad[0]) * scale_x) * (2.0 / mask_w) - 1.0
-        grid_y = ((rows * ratio + pad[1]) * scale_y) * (2.0 / mask_h) - 1.0
-        grid = torch.stack(torch.meshgrid(grid_x, grid_y, indexing="xy"), dim=-1)[None]
-        sampled = F.grid_sample(probs[k:k + 1], grid, mode="bilinear", padding_mode="border",
-                                align_corners=False)[0, 0]
-        masks[k, row0:row1, col0:col1] = sampled > threshold
-    return masks
+        # Window pixel (c, r) -> prototype cell coordinates (cell centres at integers).
+        to_proto = np.array([
+            [scale_x, 0.0, (col0 + 0.5 + pad[0] / ratio) * scale_x - 0.5],
+            [0.0, scale_y, (row0 + 0.5 + pad[1] / ratio) * scale_y - 0.5]])
+        sampled = cv2.warpAffine(probs[k], to_proto, (col1 - col0, row1 - row0),
+                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
+        crops.append(MaskCrop(sampled > threshold, row0, col0, orig_shape))
+    return crops
 
 
-def box_masks(boxes: torch.Tensor, orig_shape: tuple[int, int]) -> torch.Tensor:
-    """(n, h, w) bool filled rectangles: the masks of a detect task's boxes (original pixels)."""
-    return box_interior(boxes, *orig_shape)
+def _pixel_windows(boxes: torch.Tensor, orig_shape: tuple[int, int]) -> np.ndarray:
+    """(n, 4) int col0, row0, col1, row1: the pixels whose centres lie inside each box."""
+    height, width = orig_shape
+    edges = np.ceil(boxes.detach().cpu().double().numpy().reshape(-1, 4) - 0.5)
+    limits = np.array([width, height, width, height], dtype=np.float64)
+    return np.clip(edges, 0, limits).astype(np.int64)
 
 
-def mask_to_polygon(mask: np.ndarray) -> np.ndarray:
-    """The outline of a binary mask's largest piece, (P, 2) float32 x, y in the mask's pixels.
+def box_mask_crops(boxes: torch.Tensor, orig_shape: tuple[int, int]) -> list[MaskCrop]:
+    """The masks of a detect task's boxes (original pixels): each box's pixel window, filled."""
+    crops = []
+    for col0, row0, col1, row1 in _pixel_windows(boxes, orig_shape).tolist():
+        window = np.ones((max(row1 - row0, 0), max(col1 - col0, 0)), dtype=bool)
+        crops.append(MaskCrop(window, row0, col0, orig_shape))
+    return crops
 
-    Only the largest external contour is kept: one polygon per instance, holes ignored,
-    small stray pieces dropped. Vertices are the integer indices of the boundary pixels,
-    so ``cv2.fillPoly`` of the polygon gives the piece back. An empty mask gives (0, 2).
-    """
-    contours, _ = cv2.findContours(np.ascontiguousarray(mask, dtype=np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    if not contours:
-        return np.zeros((0, 2), dtype=np.float32)
-    largest = max(contours, key=cv2.contourArea)
-    return largest.reshape(-1, 2).astype(np.float32)
+
+# The outline a segment instance gets as its polygon.
+mask_to_polygon = largest_outline

@@ -2,44 +2,68 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
+from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
 from model.box_ops import pairwise_iou
 from model.errors import TeelabError
 from model.letterbox import boxes_to_original, letterbox, points_to_original
-from model.postprocess import (
-    Detections,
-    box_masks,
-    decode_masks,
-    mask_to_polygon,
-    select_detections,
-)
+from model.mask_crops import MaskCrop, largest_outline
+from model.postprocess import Detections, box_mask_crops, decode_mask_crops, select_detections
 from model.tasks import TaskSpec
 
 
-@dataclass
 class Instance:
     """One predicted instance of one task, in the original image's pixels.
 
     ``box`` (x1, y1, x2, y2); ``polygon`` (P, 2) float32: the mask's largest outline for
     segment tasks (empty if the mask came out empty), the box's corners otherwise;
-    ``mask`` (h, w) bool (the filled box for detect and pose tasks); ``keypoints`` (K, 3)
-    x, y, visibility in 0..1, pose tasks only.
+    ``mask`` (h, w) bool (the filled box for detect and pose tasks); ``rle`` the mask as
+    compressed COCO RLE; ``keypoints`` (K, 3) x, y, visibility in 0..1, pose tasks only.
+
+    The Predictor gives the mask as its box's window (``crop``); the full mask, the RLE
+    and the polygon are made from it the first time they are read, so that a caller who
+    wants only the RLE (scoring, ``teelab predict``) never pays for the others.
     """
 
-    class_id: int
-    class_name: str
-    score: float
-    box: tuple[float, float, float, float]
-    polygon: np.ndarray
-    mask: np.ndarray
-    keypoints: np.ndarray | None = None
+    __slots__ = ("class_id", "class_name", "score", "box", "keypoints", "_polygon", "_mask", "_crop")
+
+    def __init__(self, class_id: int, class_name: str, score: float,
+                 box: tuple[float, float, float, float], polygon: np.ndarray | None = None,
+                 mask: np.ndarray | None = None, keypoints: np.ndarray | None = None,
+                 crop: MaskCrop | None = None) -> None:
+        if mask is None and crop is None:
+            raise ValueError("an Instance needs a mask or a crop")
+        self.class_id, self.class_name, self.score, self.box = class_id, class_name, score, box
+        self.keypoints = keypoints
+        self._polygon, self._mask, self._crop = polygon, mask, crop
+
+    @property
+    def polygon(self) -> np.ndarray:
+        if self._polygon is None:
+            self._polygon = self._crop.polygon() if self._crop is not None else largest_outline(self._mask)
+        return self._polygon
+
+    @property
+    def mask(self) -> np.ndarray:
+        if self._mask is None:
+            self._mask = self._crop.full()
+        return self._mask
+
+    @property
+    def rle(self) -> dict:
+        if self._crop is not None:
+            return self._crop.rle()
+        return mask_utils.encode(np.asfortranarray(self._mask, dtype=np.uint8))
+
+    def __repr__(self) -> str:
+        return (f"Instance({self.class_name!r}, score={self.score:.3f}, "
+                f"box={tuple(round(v, 1) for v in self.box)})")
 
 
 def _as_bgr(image: np.ndarray, index: int) -> np.ndarray:
@@ -139,11 +163,10 @@ class Predictor:
                    ) -> list[Instance]:
         boxes = boxes_to_original(detections.boxes.float(), ratio, pad, orig_shape)
         if spec.type == "segment":
-            masks = decode_masks(proto, detections.mask_coef, boxes, (self.imgsz, self.imgsz),
-                                 orig_shape, ratio, pad)
+            crops = decode_mask_crops(proto, detections.mask_coef, boxes, (self.imgsz, self.imgsz),
+                                      orig_shape, ratio, pad)
         else:
-            masks = box_masks(boxes, orig_shape)
-        masks = masks.cpu().numpy()
+            crops = box_mask_crops(boxes, orig_shape)
         keypoints = None
         if detections.keypoints is not None:
             points = detections.keypoints.float()
@@ -152,13 +175,12 @@ class Predictor:
         instances = []
         for k, (box, score, class_id) in enumerate(zip(boxes.tolist(), detections.scores.tolist(),
                                                        detections.classes.tolist(), strict=True)):
-            if spec.type == "segment":
-                polygon = mask_to_polygon(masks[k])
-            else:
+            polygon = None  # a segment task's outline is traced when it is asked for
+            if spec.type != "segment":
                 x1, y1, x2, y2 = box
                 polygon = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], dtype=np.float32)
             instances.append(Instance(
                 class_id=int(class_id), class_name=spec.classes[int(class_id)], score=float(score),
-                box=tuple(box), polygon=polygon, mask=masks[k],
+                box=tuple(box), polygon=polygon, crop=crops[k],
                 keypoints=None if keypoints is None else keypoints[k]))
         return instances
