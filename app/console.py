@@ -7,10 +7,6 @@ import sys
 import warnings
 from collections.abc import Iterator
 
-from tqdm import tqdm
-
-from model.data_index import DataWarning
-
 
 @contextlib.contextmanager
 def data_warnings_on_stderr() -> Iterator[None]:
@@ -19,6 +15,12 @@ def data_warnings_on_stderr() -> Iterator[None]:
     Loader workers forked inside the block inherit the printer, so a corrupt image met
     by a worker is reported the same way.
     """
+    # Here, not at the top: every command module imports this one, and --help must not
+    # pay for the dataset reader (torch, OpenCV) to print its usage.
+    from tqdm import tqdm
+
+    from model.data_index import DataWarning
+
     shown = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):

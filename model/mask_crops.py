@@ -74,6 +74,8 @@ class MaskCrop:
     def polygon(self) -> np.ndarray:
         """The largest outline, (P, 2) float32 x, y in image pixels (see
         :func:`largest_outline`)."""
+        if not self.window.any():
+            return np.zeros((0, 2), dtype=np.float32)
         # One False pixel around the window, so that an outline along the window's edge
         # is traced as it would be on the full image.
         padded = cv2.copyMakeBorder(self.window.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT,

@@ -7,8 +7,6 @@ import warnings
 from pathlib import Path
 
 from app.argtypes import add_prediction_arguments, comma_list, image_size
-from model.data_index import DataWarning
-from model.evaluate import evaluate_folders
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model.data_index import DataWarning
+    from model.evaluate import evaluate_folders
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if args.predictions is not None:

@@ -4,7 +4,6 @@ import argparse
 import json
 
 from app.argtypes import comma_list, image_size
-from labeller.schema import load_profile
 from model.errors import TeelabError
 from model.tasks import TaskSpec, parse_task_token
 
@@ -20,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def schema_tasks() -> dict[str, TaskSpec]:
     """The default schema's tasks by name."""
+    from labeller.schema import load_profile  # the labeller package is heavy to import
+
     return {spec.name: spec for spec in load_profile().specs()}
 
 

@@ -11,13 +11,9 @@ import json
 import time
 from pathlib import Path
 
-import cv2
-from tqdm import tqdm
-
 from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
 from app.console import data_warnings_on_stderr, set_threads
 from model import dataset_folder as df
-from model.data_index import warn_skipped
 from model.errors import TeelabError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
@@ -74,13 +70,17 @@ def predictor_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.evaluate import PredictionCollector, write_documents
-
     folder = image_folder(args.src)
     paths = list_images(folder)
     if not paths:
         raise TeelabError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
     check_out(args.out, args.force)
+    # Only now torch and OpenCV: a mistyped folder is reported at once.
+    import cv2
+    from tqdm import tqdm
+
+    from model.data_index import warn_skipped
+    from model.evaluate import PredictionCollector, write_documents
     predictor = predictor_from_args(args)
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]
     collector = PredictionCollector(specs, {
