@@ -80,4 +80,4 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iou", type=unit_fraction, default=0.7, help="NMS IoU threshold")
     p.add_argument("--max-det", type=positive_int, default=100, help="detections kept per image")
     p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch and OpenCV threads (1 is fastest on a busy CPU)")
+                   help="torch and OpenCV threads (default: the cores other processes leave free)")

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from app.commands import COMMANDS
 from model.errors import TeelabError
+from model.threads import prefer_passive_waiting
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    prefer_passive_waiting()  # before any command imports torch (see model.threads)
     args = build_parser().parse_args(argv)
     try:
         return int(command_module(args.command).run(args) or 0)

@@ -36,12 +36,3 @@ def data_warnings_on_stderr() -> Iterator[None]:
     finally:
         warnings.showwarning = shown
 
-
-def set_threads(threads: int | None) -> None:
-    """Caps torch's and OpenCV's thread pools (None leaves their defaults)."""
-    if threads:
-        import cv2
-        import torch
-
-        torch.set_num_threads(threads)
-        cv2.setNumThreads(threads)

@@ -268,6 +268,9 @@ def preannotate(ws: Workspace, model_version: str, images: Sequence[int] | None 
         if path is None:
             raise TeelabError(f"model version {model_version} has no checkpoint")
         from model.predictor import Predictor
+        from model.threads import apply_thread_policy
+
+        apply_thread_policy()  # the UI server or a retrain job may be using the cores
         predictor = Predictor(str(path), device=device)
     report = PreannotateReport(model_version=model_version)
     ids = _images_to_do(ws, images, include_reviewed)

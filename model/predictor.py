@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from model.box_ops import pairwise_iou
 from model.errors import TeelabError
+from model.fuse import inference_input, inference_model
 from model.letterbox import boxes_to_original, letterbox, points_to_original
 from model.mask_crops import MaskCrop, largest_outline
 from model.postprocess import Detections, box_mask_crops, decode_mask_crops, select_detections
@@ -111,7 +112,8 @@ class Predictor:
                  imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False) -> None:
         meta: dict = {}
-        if isinstance(checkpoint_or_model, torch.nn.Module):
+        given = isinstance(checkpoint_or_model, torch.nn.Module)
+        if given:
             model = checkpoint_or_model
         else:
             from model.checkpoint import load_checkpoint
@@ -120,7 +122,8 @@ class Predictor:
         if self.imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {self.imgsz}")
         self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
+        # A model handed in (e.g. by the training loop's validation) is folded as a copy.
+        self.model = inference_model(model, self.device, in_place=not given)
         self.specs: dict[str, TaskSpec] = dict(model.specs)
         self.meta = meta
         self.conf, self.iou, self.max_det = conf, iou, max_det
@@ -145,7 +148,7 @@ class Predictor:
     def _predict_batch(self, images: list[np.ndarray], tasks: list[str] | None
                        ) -> list[dict[str, list[Instance]]]:
         prepared = [letterbox(image, self.imgsz) for image in images]
-        inputs = torch.from_numpy(np.stack([p[0] for p in prepared])).to(self.device)
+        inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
         with torch.inference_mode():
             outputs = self.model(inputs, tasks=tasks) if tasks else self.model(inputs)
             per_image: list[dict[str, list[Instance]]] = [{} for _ in images]

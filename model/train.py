@@ -27,7 +27,6 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import cv2
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -39,6 +38,7 @@ from model.ema import ModelEMA
 from model.errors import TeelabError
 from model.interrupt import StepBoundaryInterrupt
 from model.schedule import learning_rate
+from model.threads import apply_thread_policy
 from model.train_state import load_optimizer, save_optimizer
 
 Progress = Callable[[dict], None]
@@ -146,9 +146,7 @@ def train(config: TrainConfig, on_progress: Progress | None = None) -> TrainResu
 
     if config.optimizer not in DEFAULT_LR:
         raise TeelabError(f"optimizer must be adamw or sgd, got {config.optimizer!r}")
-    if config.threads:
-        torch.set_num_threads(config.threads)
-        cv2.setNumThreads(config.threads)
+    apply_thread_policy(config.threads)
     device = pick_device(config.device)
     rank = init_from_env(device)
     if device.type == "cuda" and rank.distributed:

@@ -9,6 +9,12 @@ from pathlib import Path
 
 import pytest
 
+from model.threads import prefer_passive_waiting
+
+# Before any test imports torch: on a shared CPU, spinning OpenMP threads slow every
+# forward pass many times over (see model.threads).
+prefer_passive_waiting()
+
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=positive_int, default=10, help="timed runs per model")
     p.add_argument("--warmup", type=positive_int, default=2, help="untimed runs per model first")
     p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch CPU threads (default: torch's choice, one per core)")
+                   help="torch CPU threads (default: the cores other processes leave free)")
     p.add_argument("--json", action="store_true")
 
 
@@ -43,10 +43,9 @@ def run(args: argparse.Namespace) -> int:
     if len(specs) < 2:
         raise TeelabError("bench needs at least two tasks to compare")
     check_device(args.device)
-    if args.threads:
-        import torch
+    from model.threads import apply_thread_policy
 
-        torch.set_num_threads(args.threads)
+    apply_thread_policy(args.threads)
     heads = ("yolov8", "hyctas") if args.head == "both" else (args.head,)
     rows = []
     for head in heads:

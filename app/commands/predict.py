@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
-from app.console import data_warnings_on_stderr, set_threads
+from app.console import data_warnings_on_stderr
 from model import dataset_folder as df
 from model.errors import TeelabError
 
@@ -58,8 +58,9 @@ def predictor_from_args(args: argparse.Namespace):
     """The Predictor that ``--weights``, ``--conf`` and the like ask for (``eval`` too);
     a task named by ``--tasks`` that the checkpoint lacks is a one-line error."""
     from model.predictor import Predictor
+    from model.threads import apply_thread_policy
 
-    set_threads(args.threads)
+    apply_thread_policy(args.threads)
     predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
                           iou=args.iou, max_det=args.max_det)
     missing = [t for t in (args.tasks or []) if t not in predictor.specs]

@@ -55,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "best is re-scored on all of them at the end")
     p.add_argument("--workers", type=non_negative_int, default=2)
     p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch and OpenCV threads (1 is fastest on a busy CPU)")
+                   help="torch and OpenCV threads (default: the cores other processes leave free)")
     p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
                    help="stop after N optimiser steps (smoke tests)")
     p.add_argument("--seed", type=non_negative_int, default=0)

@@ -53,8 +53,9 @@ def test_instances_come_back_in_original_pixels():
     predictor = Predictor(model, imgsz=IMGSZ, batch_size=2)
     images = [np.zeros((100, 200, 3), dtype=np.uint8) for _ in range(3)]
     results = predictor.predict(images)
-    assert len(results) == 3 and model.batch_sizes == [2, 1]
-    assert all(model.inference_mode_seen)
+    ran = predictor.model  # the Predictor runs its own inference copy of the model
+    assert len(results) == 3 and ran.batch_sizes == [2, 1]
+    assert all(ran.inference_mode_seen)
     for per_task in results:
         assert set(per_task) == {"garment", "side"}
         (garment,) = per_task["garment"]  # the duplicate is suppressed, the 0.1 box dropped
