@@ -5,6 +5,8 @@ after another on the same input, and the multi-task model runs once. Both are in
 mode under ``torch.inference_mode``; each gets a warm-up, then the two are timed
 alternately ``repeats`` times (so a slow spell of the machine hits both) and the median
 is kept. ``predicted_speedup`` is the GFLOPs ratio (DESIGN section 4's convention).
+:func:`run_fusion_bench` times inference with batch norms folded against the model as
+trained, and sets its GFLOP/s against a large 3x3 convolution's, timed in the same run.
 On a shared machine the minima are reported too (``*_min``, ``speedup_of_minima``): the
 fastest repeat is the one least disturbed by other processes.
 """
@@ -19,10 +21,12 @@ import time
 from dataclasses import asdict, dataclass
 
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from model.build import build_model, build_single_task
 from model.flops import count_model
+from model.fuse import fold_batch_norms, inference_input, inference_model
 from model.tasks import TaskSpec
 
 
@@ -122,3 +126,78 @@ def run_bench(specs: list[TaskSpec], head: str = "hyctas", scale: str = "n", img
                              1000 * min(mtl_times), min(single_times) / min(mtl_times)))
         del combo_model
     return rows
+
+
+# -- inference fusion ----------------------------------------------------------------------
+# The reference for "how fast can this machine convolve": a 3x3 conv of 256 channels on a
+# 40x40 map (1.9 GFLOP, a P4-sized layer of an s model), in whichever memory format is faster.
+REFERENCE_CONV = (256, 40)
+
+
+@dataclass
+class FusionRow:
+    """The one-task YOLOv8-head segment model as trained (BN apart), folded, and as the
+    Predictor runs it (folded, channels-last on CPU); latencies are medians in ms."""
+
+    imgsz: int
+    batch: int
+    gflops: float
+    unfolded_ms: float
+    folded_ms: float
+    inference_ms: float
+    unfolded_ms_min: float
+    inference_ms_min: float
+    conv_gflops_per_s: float
+    unfolded_fraction: float
+    inference_fraction: float
+    inference_fraction_of_minima: float
+
+    def to_json(self) -> dict:
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+
+
+def conv_throughput(device: torch.device, repeats: int, warmup: int) -> tuple[float, float]:
+    """(median, best) GFLOP/s of :data:`REFERENCE_CONV`, in the faster memory format."""
+    channels, side = REFERENCE_CONV
+    gflop = 2 * channels * channels * 9 * side * side / 1e9
+    best_median, best = 0.0, 0.0
+    for memory_format in (torch.contiguous_format, torch.channels_last):
+        conv = nn.Conv2d(channels, channels, 3, padding=1).to(device, memory_format=memory_format).eval()
+        x = torch.rand(1, channels, side, side, device=device).contiguous(memory_format=memory_format)
+        with torch.inference_mode():
+            for _ in range(warmup):
+                conv(x)
+            times = [_seconds(lambda c=conv, x=x: c(x), device) for _ in range(repeats)]
+        best_median = max(best_median, gflop / statistics.median(times))
+        best = max(best, gflop / min(times))
+    return best_median, best
+
+
+def run_fusion_bench(imgsz: int = 640, batch: int = 1, device: str = "cpu", repeats: int = 10,
+                     warmup: int = 2, num_classes: int = 7) -> FusionRow:
+    """Latency of the one-task yolov8 segment model unfolded, folded and as the Predictor
+    runs it, timed in turns, and its achieved GFLOP/s over the reference conv's."""
+    target = torch.device(device)
+    torch.manual_seed(0)
+    spec = TaskSpec("state", "segment", tuple(f"c{i}" for i in range(num_classes)))
+    unfolded = build_single_task(spec, "n", "yolov8").to(target).eval()
+    gflops = count_model(unfolded, imgsz).gflops * batch
+    images = torch.rand(batch, 3, imgsz, imgsz, device=target)
+    runs = {"unfolded": (unfolded, images), "folded": (fold_batch_norms(unfolded), images),
+            "inference": (inference_model(unfolded, target), inference_input(images, target))}
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    with torch.inference_mode():
+        for model, x in runs.values():
+            for _ in range(warmup):
+                model(x)
+        for _ in range(repeats):
+            for name, (model, x) in runs.items():
+                times[name].append(_seconds(lambda m=model, x=x: m(x), target))
+    conv_median, conv_best = conv_throughput(target, repeats, warmup)
+    median = {name: statistics.median(values) for name, values in times.items()}
+    return FusionRow(imgsz, batch, gflops, 1000 * median["unfolded"], 1000 * median["folded"],
+                     1000 * median["inference"], 1000 * min(times["unfolded"]),
+                     1000 * min(times["inference"]), conv_median,
+                     gflops / median["unfolded"] / conv_median,
+                     gflops / median["inference"] / conv_median,
+                     gflops / min(times["inference"]) / conv_best)

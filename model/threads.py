@@ -7,8 +7,10 @@ runs many times slower than on one thread (issue 19 measured 95 s against 17 s a
 The policy:
 
 - ``--threads N`` (or ``OMP_NUM_THREADS``) is obeyed as given;
-- otherwise the cores this process may run on, less the load the rest of the machine
-  puts on them (the 1-minute load average), rounded, at least 1;
+- otherwise the cores this process may run on that were idle over the last quarter of a
+  second (from ``/proc/stat``), rounded, at least 1. The load average would be simpler,
+  but it trails a change by a minute: a run started just after a competitor would take
+  every core;
 - OpenMP threads sleep when they wait instead of spinning (``OMP_WAIT_POLICY=PASSIVE``),
   so that a guess that the load later proves wrong costs little. The runtime reads this
   once, when torch first starts it, so :func:`prefer_passive_waiting` must run before
@@ -18,6 +20,10 @@ The policy:
 from __future__ import annotations
 
 import os
+import time
+
+# How long the idle cores are watched before a thread count is chosen.
+SAMPLE_SECONDS = 0.25
 
 
 def usable_cores() -> int:
@@ -28,19 +34,48 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def _idle_and_total(cpus: set[int]) -> tuple[int, int]:
+    """Idle (idle + iowait) and total clock ticks so far of ``cpus``, from /proc/stat."""
+    idle = total = 0
+    with open("/proc/stat", encoding="ascii") as handle:
+        for line in handle:
+            name, *values = line.split()
+            if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+                ticks = [int(v) for v in values[:8]]
+                idle += ticks[3] + ticks[4]
+                total += sum(ticks)
+    return idle, total
+
+
+def free_cores(sample_seconds: float = SAMPLE_SECONDS) -> float:
+    """How many of this process's cores sat idle over the last ``sample_seconds``; where
+    /proc/stat cannot be read, the cores less the 1-minute load average."""
+    cores = usable_cores()
+    try:
+        cpus = os.sched_getaffinity(0)
+        idle0, total0 = _idle_and_total(cpus)
+        time.sleep(sample_seconds)
+        idle1, total1 = _idle_and_total(cpus)
+    except (OSError, AttributeError, ValueError):
+        return max(0.0, cores - os.getloadavg()[0])
+    if total1 <= total0:
+        return float(cores)
+    return cores * (idle1 - idle0) / (total1 - total0)
+
+
 def pick_threads(requested: int | None = None, cores: int | None = None,
-                 load: float | None = None) -> int:
+                 free: float | None = None) -> int:
     """The thread count the policy gives (see the module docstring). ``cores`` and
-    ``load`` default to this machine's; they are arguments so the rule can be tested."""
+    ``free`` (idle cores) default to this machine's; they are arguments so the rule can
+    be tested."""
     if requested:
         return max(1, int(requested))
     from_env = os.environ.get("OMP_NUM_THREADS", "")
     if from_env.isdigit() and int(from_env) > 0:
         return int(from_env)
     cores = usable_cores() if cores is None else cores
-    if load is None:
-        load = os.getloadavg()[0]
-    return max(1, min(cores, int(cores - load + 0.5)))
+    free = free_cores() if free is None else free
+    return max(1, min(cores, int(free + 0.5)))
 
 
 def prefer_passive_waiting() -> None:

@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=positive_int, default=2, help="untimed runs per model first")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (default: the cores other processes leave free)")
+    p.add_argument("--part", choices=("all", "table", "fusion"), default="all",
+                   help="table: single- vs multi-task (Table III); fusion: folded batch norm "
+                        "against a 3x3 convolution's throughput; all: both")
     p.add_argument("--json", action="store_true")
 
 
@@ -37,7 +40,7 @@ def check_device(name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.bench import machine_description, run_bench
+    from model.bench import machine_description, run_bench, run_fusion_bench
 
     specs = resolve_tasks(args.tasks)
     if len(specs) < 2:
@@ -48,17 +51,26 @@ def run(args: argparse.Namespace) -> int:
     apply_thread_policy(args.threads)
     heads = ("yolov8", "hyctas") if args.head == "both" else (args.head,)
     rows = []
-    for head in heads:
+    for head in heads if args.part != "fusion" else ():
         rows += run_bench(specs, head, args.scale, args.imgsz, args.batch, args.device,
                           args.repeats, args.warmup, progress=not args.json)
+    fusion = None
+    if args.part != "table":
+        fusion = run_fusion_bench(args.imgsz, args.batch, args.device, args.repeats, args.warmup)
     result = {"device": args.device, "machine": machine_description(args.device),
               "imgsz": args.imgsz, "batch": args.batch, "scale": args.scale,
               "repeats": args.repeats, "rows": [row.to_json() for row in rows]}
+    if fusion is not None:
+        result["fusion"] = fusion.to_json()
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     print(f"{result['machine']}; scale {args.scale}, {args.imgsz}px, batch {args.batch}, "
           f"median of {args.repeats}")
+    if fusion is not None:
+        print_fusion(fusion)
+    if not rows:
+        return 0
     print(f"{'head':<8}{'tasks':<34}{'single FPS':>11}{'MTL FPS':>9}{'speed-up':>10}"
           f"{'predicted':>10}{'ratio':>7}")
     for row in rows:
@@ -67,3 +79,15 @@ def run(args: argparse.Namespace) -> int:
               f"{row.mtl_fps:>9.2f}{row.speedup:>9.2f}x{row.predicted_speedup:>9.2f}x"
               f"{ratio:>7.2f}")
     return 0
+
+
+def print_fusion(row) -> None:
+    conv = row.conv_gflops_per_s
+    print(f"one-task yolov8 n segment (7 classes), {row.gflops:.2f} GFLOPs; a 3x3 conv "
+          f"256ch 40x40 runs at {conv:.1f} GFLOP/s")
+    for name, ms in (("unfolded", row.unfolded_ms), ("BN folded", row.folded_ms),
+                     ("folded + channels-last (Predictor)", row.inference_ms)):
+        achieved = row.gflops / ms * 1000
+        print(f"  {name:<36}{ms:>8.1f} ms{achieved:>8.1f} GFLOP/s{achieved / conv:>7.0%} of the conv")
+    print(f"  fastest runs: folded + channels-last {row.inference_fraction_of_minima:.0%} of the "
+          "fastest conv")

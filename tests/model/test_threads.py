@@ -10,21 +10,39 @@ from model.threads import pick_threads, usable_cores
 from tests.conftest import REPO
 
 
-@pytest.mark.parametrize("cores, load, expected", [
-    (2, 0.0, 2), (2, 0.4, 2), (2, 0.6, 1), (2, 1.0, 1), (2, 7.0, 1),
-    (16, 3.2, 13), (16, 0.0, 16), (16, 40.0, 1), (1, 0.0, 1),
+@pytest.mark.parametrize("cores, free, expected", [
+    (2, 2.0, 2), (2, 1.6, 2), (2, 1.4, 1), (2, 1.0, 1), (2, 0.0, 1),
+    (16, 12.8, 13), (16, 16.0, 16), (16, 0.2, 1), (1, 1.0, 1),
 ])
-def test_threads_are_the_free_cores_at_least_one(monkeypatch, cores, load, expected):
+def test_threads_are_the_free_cores_at_least_one(monkeypatch, cores, free, expected):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    assert pick_threads(cores=cores, load=load) == expected
+    assert pick_threads(cores=cores, free=free) == expected
+
+
+def test_free_cores_sees_a_busy_core_at_once():
+    """A process spinning on one of our cores lowers the idle count within the sample,
+    where the load average would take a minute to notice it."""
+    code = ("import os; core = min(os.sched_getaffinity(0)); os.sched_setaffinity(0, {core})\n"
+            "from model.threads import free_cores\n"
+            "import multiprocessing as mp\n"
+            "idle = free_cores(0.3)\n"
+            "spin = mp.get_context('fork').Process(target=lambda: [None for _ in iter(int, 1)])\n"
+            "spin.start()\n"
+            "import time; time.sleep(0.2); busy = free_cores(0.3); spin.kill()\n"
+            "print(idle, busy)")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    idle, busy = (float(v) for v in result.stdout.split())
+    assert 0.0 <= busy < 0.35 and busy <= idle <= 1.0
 
 
 def test_a_request_or_omp_num_threads_wins(monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    assert pick_threads(3, cores=2, load=9.0) == 3
+    assert pick_threads(3, cores=2, free=0.0) == 3
     monkeypatch.setenv("OMP_NUM_THREADS", "2")
-    assert pick_threads(cores=16, load=15.0) == 2
-    assert pick_threads(1, cores=16, load=0.0) == 1
+    assert pick_threads(cores=16, free=1.0) == 2
+    assert pick_threads(1, cores=16, free=16.0) == 1
 
 
 def test_cores_follow_the_affinity_mask():
