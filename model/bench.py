@@ -152,8 +152,7 @@ class FusionRow:
     inference_fraction: float
     inference_fraction_of_minima: float
 
-    def to_json(self) -> dict:
-        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+    to_json = BenchRow.to_json
 
 
 def conv_throughput(device: torch.device, repeats: int, warmup: int) -> tuple[float, float]:
