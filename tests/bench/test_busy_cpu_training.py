@@ -1,11 +1,13 @@
 """Training steps per second on a busy and on an idle CPU: teelab's default thread policy
 against ``--threads 1`` (run with TEELAB_BENCH=1).
 
-Each condition trains in its own child process through ``model.train.train`` (3 tasks,
-n, 128 px, batch 8, no workers) and times optimiser steps 3 to STEPS from the progress
-callback. "busy" runs one spinning process per core beside it, started a few seconds
-before, as the UI server plus a browser or another run would. Targets: under load the
-default is within 10 % of one thread; idle, it is faster than one thread.
+Each load condition trains in its own child process through ``model.train.train`` (3
+tasks, n, 128 px, batch 8, no workers), started as ``teelab`` starts (OpenMP threads
+waiting passively). Its steps take turns: one with the policy's thread count, picked once
+at the start as ``train`` picks it, the next with one thread, so that a change in the
+machine's load hits both alike. The first two steps are warm-up. "busy" runs one
+spinning process per core beside it, started a few seconds before. Targets: under load
+the default is within 10 % of one thread; idle, it is faster than one thread.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -20,21 +23,28 @@ import time
 from tests.conftest import REPO
 from tests.dataset_factory import make_dataset
 
-STEPS = 6
+STEPS = 14
 CHILD = r"""
-import json, os, sys, time
-from model.threads import prefer_passive_waiting
-prefer_passive_waiting()   # what the teelab entry point does
+import json, sys, time
+from model.threads import pick_threads, prefer_passive_waiting
+prefer_passive_waiting()
 import torch
 from model.train import TrainConfig, train
-threads = {"default": None, "one": 1}[sys.argv[3]]
-ticks = []
+policy = pick_threads()
+modes, ticks = [], [time.perf_counter()]
+def after_step(progress):
+    ticks.append(time.perf_counter())
+    mode = "one" if len(ticks) % 2 else "default"   # the next step's
+    torch.set_num_threads(1 if mode == "one" else policy)
+    modes.append(mode)
+torch.set_num_threads(policy)
 config = TrainConfig(data=sys.argv[1], out=sys.argv[2], imgsz=128, batch=8, epochs=50,
-                     workers=0, val_every=1000, max_steps=int(sys.argv[4]), threads=threads)
-train(config, on_progress=lambda p: ticks.append(time.perf_counter()))
-steps = len(ticks) - 2
-print(json.dumps({"steps_per_s": steps / (ticks[-1] - ticks[1]) if steps > 0 else 0,
-                  "threads": torch.get_num_threads()}))
+                     workers=0, val_every=1000, max_steps=int(sys.argv[3]), threads=policy)
+train(config, on_progress=after_step)
+steps = {"default": [], "one": []}
+for i in range(2, len(ticks) - 1):
+    steps[modes[i - 1]].append(ticks[i + 1] - ticks[i])
+print(json.dumps({"policy_threads": policy, "step_s": steps}))
 """
 
 
@@ -43,10 +53,10 @@ def _spin() -> None:
         pass
 
 
-def _train(data, out, mode: str) -> dict:
+def _train(data, out) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
     env["PYTHONPATH"] = str(REPO)
-    result = subprocess.run([sys.executable, "-c", CHILD, str(data), str(out), mode, str(STEPS)],
+    result = subprocess.run([sys.executable, "-c", CHILD, str(data), str(out), str(STEPS)],
                             cwd=REPO, capture_output=True, text=True, timeout=1800, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -54,8 +64,8 @@ def _train(data, out, mode: str) -> dict:
 
 def test_default_threads_never_lose_to_one_thread(tmp_path):
     data = tmp_path / "data"
-    make_dataset(data, n=24, size=(128, 160), splits=["train"])
-    rates: dict[str, dict] = {}
+    make_dataset(data, n=96, size=(128, 160), splits=["train"])  # one epoch end in 14 steps
+    rates: dict[str, dict[str, float]] = {}
     for load in ("busy", "idle"):
         spinners = []
         if load == "busy":
@@ -65,16 +75,13 @@ def test_default_threads_never_lose_to_one_thread(tmp_path):
                 spinner.start()
             time.sleep(3)
         try:
-            for mode in ("default", "one"):
-                rates[f"{load} {mode}"] = _train(data, tmp_path / f"{load}-{mode}", mode)
+            run = _train(data, tmp_path / load)
         finally:
             for spinner in spinners:
                 spinner.kill()
-    print(f"\n{os.cpu_count()} CPUs, load average {os.getloadavg()} at the end; steps/s "
-          f"(3 tasks, n, 128 px, batch 8):")
-    for name, rate in rates.items():
-        print(f"  {name:<22}{rate['steps_per_s']:7.3f} steps/s  ({rate['threads']} threads)")
-    busy_default, busy_one = rates["busy default"]["steps_per_s"], rates["busy one"]["steps_per_s"]
-    idle_default, idle_one = rates["idle default"]["steps_per_s"], rates["idle one"]["steps_per_s"]
-    assert busy_default >= 0.9 * busy_one
-    assert idle_default > idle_one or (os.cpu_count() or 1) == 1
+        rates[load] = {mode: 1.0 / statistics.median(times) for mode, times in run["step_s"].items()}
+        print(f"\n{load}: policy {run['policy_threads']} threads; load average {os.getloadavg()}; "
+              f"steps/s default {rates[load]['default']:.3f}, --threads 1 {rates[load]['one']:.3f} "
+              f"(3 tasks, n, 128 px, batch 8; step seconds {run['step_s']})")
+    assert rates["busy"]["default"] >= 0.9 * rates["busy"]["one"]
+    assert rates["idle"]["default"] > rates["idle"]["one"] or (os.cpu_count() or 1) == 1
