@@ -66,6 +66,7 @@ def test_default_threads_never_lose_to_one_thread(tmp_path):
     data = tmp_path / "data"
     make_dataset(data, n=96, size=(128, 160), splits=["train"])  # one epoch end in 14 steps
     rates: dict[str, dict[str, float]] = {}
+    policy: dict[str, int] = {}
     for load in ("busy", "idle"):
         spinners = []
         if load == "busy":
@@ -79,9 +80,13 @@ def test_default_threads_never_lose_to_one_thread(tmp_path):
         finally:
             for spinner in spinners:
                 spinner.kill()
+        policy[load] = run["policy_threads"]
         rates[load] = {mode: 1.0 / statistics.median(times) for mode, times in run["step_s"].items()}
         print(f"\n{load}: policy {run['policy_threads']} threads; load average {os.getloadavg()}; "
               f"steps/s default {rates[load]['default']:.3f}, --threads 1 {rates[load]['one']:.3f} "
               f"(3 tasks, n, 128 px, batch 8; step seconds {run['step_s']})")
     assert rates["busy"]["default"] >= 0.9 * rates["busy"]["one"]
+    # Without the spinners the machine must really be idle for the second target to mean
+    # anything: other jobs on it leave the policy one thread, the same as --threads 1.
+    assert policy["idle"] > 1 or (os.cpu_count() or 1) == 1, "the machine was not idle"
     assert rates["idle"]["default"] > rates["idle"]["one"] or (os.cpu_count() or 1) == 1
