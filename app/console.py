@@ -7,10 +7,6 @@ import sys
 import warnings
 from collections.abc import Iterator
 
-from tqdm import tqdm
-
-from model.data_index import DataWarning
-
 
 @contextlib.contextmanager
 def data_warnings_on_stderr() -> Iterator[None]:
@@ -19,6 +15,12 @@ def data_warnings_on_stderr() -> Iterator[None]:
     Loader workers forked inside the block inherit the printer, so a corrupt image met
     by a worker is reported the same way.
     """
+    # Here, not at the top: every command module imports this one, and --help must not
+    # pay for the dataset reader (torch, OpenCV) to print its usage.
+    from tqdm import tqdm
+
+    from model.data_index import DataWarning
+
     shown = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):
@@ -34,12 +36,3 @@ def data_warnings_on_stderr() -> Iterator[None]:
     finally:
         warnings.showwarning = shown
 
-
-def set_threads(threads: int | None) -> None:
-    """Caps torch's and OpenCV's thread pools (None leaves their defaults)."""
-    if threads:
-        import cv2
-        import torch
-
-        torch.set_num_threads(threads)
-        cv2.setNumThreads(threads)

@@ -8,9 +8,6 @@ import warnings
 from pathlib import Path
 
 from app.argtypes import add_prediction_arguments, comma_list, image_size
-from model import dataset_folder as df
-from model.data_index import DataWarning
-from model.evaluate import evaluate_folders
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model import dataset_folder as df
+    from model.data_index import DataWarning
+    from model.evaluate import evaluate_folders
+
     grasp = df.task_file(args.data, df.GRASP_TASK).is_file()
     with warnings.catch_warnings(record=True) as caught, tempfile.TemporaryDirectory() as tmp:
         warnings.simplefilter("always")

@@ -11,13 +11,9 @@ import json
 import time
 from pathlib import Path
 
-import cv2
-from tqdm import tqdm
-
 from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
-from app.console import data_warnings_on_stderr, set_threads
+from app.console import data_warnings_on_stderr
 from model import dataset_folder as df
-from model.data_index import warn_skipped
 from model.errors import TeelabError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
@@ -66,8 +62,9 @@ def predictor_from_args(args: argparse.Namespace):
     """The Predictor that ``--weights``, ``--conf`` and the like ask for (``eval`` too);
     a task named by ``--tasks`` that the checkpoint lacks is a one-line error."""
     from model.predictor import Predictor
+    from model.threads import apply_thread_policy
 
-    set_threads(args.threads)
+    apply_thread_policy(args.threads)
     predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
                           iou=args.iou, max_det=args.max_det)
     missing = [t for t in (args.tasks or []) if t not in predictor.specs]
@@ -78,8 +75,6 @@ def predictor_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.evaluate import PredictionCollector, write_documents
-
     folder = image_folder(args.src)
     paths = list_images(folder)
     if not paths:
@@ -89,6 +84,12 @@ def run(args: argparse.Namespace) -> int:
 
         return write_grasp_lines(args, folder, paths)
     check_out(args.out, args.force)
+    # Only now torch and OpenCV: a mistyped folder is reported at once.
+    import cv2
+    from tqdm import tqdm
+
+    from model.data_index import warn_skipped
+    from model.evaluate import PredictionCollector, write_documents
     predictor = predictor_from_args(args)
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]
     collector = PredictionCollector(specs, {
