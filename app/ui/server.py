@@ -25,7 +25,8 @@ from app.ui.model_panel import (
 from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
-from labeller import exporter, locks, preannotate, queue, versions
+from labeller import exporter, locks, queue, versions
+from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 
@@ -139,7 +140,7 @@ class Hub:
         panel.bar.animated = True
         panel.set_status(f"Pre-annotating the queue with {version} …", 100.0)
         try:
-            report = preannotate.preannotate(self.ws, version)
+            report = preannotate_queue(self.ws, version)
         except TeelabError as exc:
             panel.set_status(f"Pre-annotation failed: {exc}", 0.0)
             return
