@@ -199,11 +199,11 @@ class RetrainJob:
             raise TeelabError("none of the reviewed images is in the train split yet: "
                               "review more images")
         name = next_version_name(ws)
-        relative = self.folder.relative_to(ws.path)
         register_model_version(ws, name, parent=base.name if base else None, status="training",
-                               meta={"run_id": self.run_id, "run_dir": str(relative / "train"),
+                               meta={"run_id": self.run_id,
+                                     "run_dir": ws.to_stored(self.folder / "train"),
                                      "training_set": train_set.to_json()})
-        runs.update_run(ws, self.run_id, run_dir=str(relative), result_version=name,
+        runs.update_run(ws, self.run_id, run_dir=ws.to_stored(self.folder), result_version=name,
                         base_version=base.name if base else None,
                         progress={"version": name, "training_set": train_set.to_json()})
         imgsz = args.imgsz or (base_meta or {}).get("imgsz") or 640
@@ -218,7 +218,7 @@ class RetrainJob:
                                               [t for t in tasks if t in _meta_tasks(base_meta)],
                                               imgsz, config.device) if base else {})
         decision = self.gate(base, candidate_metrics, active_metrics, tasks)
-        update_model_version(ws, name, status="candidate", checkpoint=checkpoint.resolve(),
+        update_model_version(ws, name, status="candidate", checkpoint=checkpoint,
                              metrics=candidate_metrics,
                              meta={"gate": decision.to_json(), "reason": decision.reason,
                                    "active_metrics": active_metrics})

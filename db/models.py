@@ -121,6 +121,8 @@ class Image(Base):
     n_findings: Mapped[int] = mapped_column(default=0)
     error_count: Mapped[int] = mapped_column(default=0)
     summary_version: Mapped[int] = mapped_column(default=0)
+    # Set by whoever builds the workspace (the demo: its best photo first); not a summary.
+    priority: Mapped[int] = mapped_column(default=0)
 
     shapes: Mapped[list[Shape]] = relationship(
         back_populates="image", cascade="all, delete-orphan", passive_deletes=True)
@@ -128,7 +130,8 @@ class Image(Base):
         back_populates="image", cascade="all, delete-orphan", passive_deletes=True)
 
 
-Index("ix_images_label_queue", Image.status, Image.uncertainty.desc(), Image.id)
+Index("ix_images_label_queue", Image.status, Image.priority.desc(), Image.uncertainty.desc(),
+      Image.id)
 Index("ix_images_error_queue", Image.error_count.desc(), Image.id,
       sqlite_where=Image.error_count > 0, postgresql_where=Image.error_count > 0)
 Index("ix_images_occluded_queue", Image.status, Image.uncertainty.desc(), Image.id,

@@ -2,6 +2,9 @@
 
 Building it twice changes nothing: imports skip images they already hold, the shipped
 version is registered once, and pre-annotation with the same version is a no-op.
+
+The queue opens on what the shipped model does well: the photo with its surest proposals
+first, the other photos next, the synthetic scenes (which it finds harder) last.
 """
 
 from __future__ import annotations
@@ -10,10 +13,19 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sqlalchemy import select
+
+from db.models import Image
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
+from labeller.queue import set_priorities
 from labeller.synthetic import generate_dataset
-from labeller.versions import active_model_version, list_model_versions, register_model_version
+from labeller.versions import (
+    active_model_version,
+    list_model_versions,
+    register_model_version,
+    update_model_version,
+)
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths, read_meta
 from model.errors import TeelabError
@@ -24,6 +36,8 @@ SHIPPED_MODEL = STATIC_DIR / "models" / "teelab-tshirt-n"
 SHIPPED_VERSION = "teelab-tshirt-n"
 DEMO_SYNTH_SEED = 2026  # the shipped model trained on other seeds, so these scenes are unseen
 DEMO_SCENES = ["pile", "side-view", "single", "touching", "gaps", "same-color"]
+# Queue priorities (``label`` order, higher first); the scenes keep 0.
+OPENER_PRIORITY, PHOTO_PRIORITY = 2, 1
 
 
 @dataclass
@@ -45,7 +59,7 @@ def build_demo(path: Path, db_url: str | None = None, scenes: int = 40,
     ws = Workspace.open_or_create(Path(path), db_url)
     report = DemoReport()
     report.photos_added = len(import_source(ws, DEMO_PHOTOS, "images").added)
-    synth_dir = ws.path / "runs" / "demo-synth"
+    synth_dir = ws.runs_dir / "demo-synth"
     if not (synth_dir / "state.json").exists():
         generate_dataset(synth_dir, scenes, seed=DEMO_SYNTH_SEED, imgsz=640, scenes=DEMO_SCENES,
                          force=True, progress=True)
@@ -54,18 +68,46 @@ def build_demo(path: Path, db_url: str | None = None, scenes: int = 40,
     result = preannotate(ws, SHIPPED_VERSION, device=device)
     report.proposals = dict(result.proposals)
     report.images_annotated = result.stored
+    _photos_first(ws)
     return ws, report
 
 
 def _register_shipped(ws: Workspace, weights: Path, meta_file: Path) -> None:
-    if any(v.name == SHIPPED_VERSION for v in list_model_versions(ws)):
-        return
     target = ws.models_dir / SHIPPED_VERSION
-    for source, suffix in ((weights, ".safetensors"), (meta_file, ".json")):
-        tmp = target.with_name(f".{target.name}{suffix}.tmp")
-        shutil.copyfile(source, tmp)
-        tmp.replace(target.with_name(target.name + suffix))
+    known = next((v for v in list_model_versions(ws) if v.name == SHIPPED_VERSION), None)
+    if known is not None:
+        # A workspace left by an older teelab may hold a checkpoint path that resolves
+        # nowhere (it was stored relative to the working directory): point it home again.
+        stored = known.checkpoint_path(ws)
+        if stored is None or not checkpoint_paths(stored)[0].is_file():
+            _copy_shipped(weights, meta_file, target)
+            update_model_version(ws, SHIPPED_VERSION, checkpoint=target)
+        return
+    _copy_shipped(weights, meta_file, target)
     meta = read_meta(target)
     status = "active" if active_model_version(ws) is None else "candidate"
     register_model_version(ws, SHIPPED_VERSION, checkpoint=target, status=status,
                            metrics=meta.get("metrics", {}), meta={"shipped": True})
+
+
+def _copy_shipped(weights: Path, meta_file: Path, target: Path) -> None:
+    for source, suffix in ((weights, ".safetensors"), (meta_file, ".json")):
+        tmp = target.with_name(f".{target.name}{suffix}.tmp")
+        shutil.copyfile(source, tmp)
+        tmp.replace(target.with_name(target.name + suffix))
+
+
+def _photos_first(ws: Workspace) -> None:
+    """Raises the photos above the scenes in the ``label`` queue, and above them the photo
+    whose proposals the model is surest of (its least sure proposal is the surest)."""
+    photo_names = {p.name for p in DEMO_PHOTOS.iterdir()}
+    with ws.session() as session:
+        rows = session.execute(select(Image.id, Image.file_name, Image.uncertainty,
+                                      Image.n_proposed)).all()
+    photos = [row for row in rows if row.file_name in photo_names]
+    priorities = {row.id: PHOTO_PRIORITY for row in photos}
+    proposed = [row for row in photos if row.n_proposed]
+    if proposed:
+        opener = min(proposed, key=lambda row: (row.uncertainty, row.id))
+        priorities[opener.id] = OPENER_PRIORITY
+    set_priorities(ws, priorities)

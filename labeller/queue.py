@@ -4,7 +4,8 @@ Each mode is one indexed query over the per-image summary columns (see
 :mod:`labeller.summary` and the ``ix_images_*_queue`` indexes), followed by a conditional
 UPDATE that takes the image's lock, so two annotators never get the same image.
 
-- ``label``: images nobody has reviewed, most uncertain first.
+- ``label``: images nobody has reviewed, highest ``priority`` first (0 unless set with
+  :func:`set_priorities`), then most uncertain first.
 - ``review-errors``: images where a person and the model disagree, or a consistency
   check fails; most problems first.
 - ``occluded-piles``: unreviewed images with an occluded garment, most uncertain first.
@@ -15,9 +16,9 @@ from __future__ import annotations
 
 import random as _random
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 
-from sqlalchemy import func, or_, select
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
 from db.models import Image
@@ -41,7 +42,7 @@ def _candidates(session: Session, user: str, mode: str, skip: Collection[int]) -
         query = query.where(Image.id.not_in(list(skip)))
     if mode == "label":
         query = query.where(Image.status == "unreviewed").order_by(
-            Image.uncertainty.desc(), Image.id)
+            Image.priority.desc(), Image.uncertainty.desc(), Image.id)
     elif mode == "review-errors":
         query = query.where(Image.error_count > 0).order_by(Image.error_count.desc(), Image.id)
     elif mode == "occluded-piles":
@@ -110,3 +111,12 @@ def progress(ws: Workspace) -> dict:
             reviewed[split or "none"] += count
     return {"total": sum(total.values()), "reviewed": sum(reviewed.values()),
             "splits": {s: {"total": total[s], "reviewed": reviewed[s]} for s in sorted(total)}}
+
+
+def set_priorities(ws: Workspace, priorities: Mapping[int, int]) -> None:
+    """Sets the ``label`` order's priority of images (id -> priority; higher comes first).
+    Not an edit: the image's version and its summary stay as they are."""
+    with ws.write() as session:
+        for priority in set(priorities.values()):
+            ids = [i for i, p in priorities.items() if p == priority]
+            session.execute(update(Image).where(Image.id.in_(ids)).values(priority=priority))

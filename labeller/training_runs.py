@@ -72,10 +72,7 @@ class RunInfo:
         return min(1.0, (self.progress.get("step") or 0) / steps) if steps else 0.0
 
     def folder(self, ws: Workspace) -> Path | None:
-        if self.run_dir is None:
-            return None
-        path = Path(self.run_dir)
-        return path if path.is_absolute() else ws.path / path
+        return None if self.run_dir is None else ws.resolve(self.run_dir)
 
     def to_json(self) -> dict:
         return {"id": self.id, "status": self.status, "progress": self.progress,

@@ -28,10 +28,7 @@ class VersionRecord:
     created_at: datetime
 
     def checkpoint_path(self, ws: Workspace) -> Path | None:
-        if self.checkpoint is None:
-            return None
-        path = Path(self.checkpoint)
-        return path if path.is_absolute() else ws.path / path
+        return None if self.checkpoint is None else ws.resolve(self.checkpoint)
 
 
 def _record(row: ModelVersion, names: dict[int, str]) -> VersionRecord:
@@ -41,14 +38,6 @@ def _record(row: ModelVersion, names: dict[int, str]) -> VersionRecord:
                          created_at=row.created_at)
 
 
-def _stored_path(ws: Workspace, checkpoint: str | Path) -> str:
-    """A checkpoint path as stored: relative to the workspace where it lies inside."""
-    path = Path(checkpoint)
-    if path.is_absolute() and path.is_relative_to(ws.path.resolve()):
-        path = path.relative_to(ws.path.resolve())
-    return str(path)
-
-
 def register_model_version(ws: Workspace, name: str, checkpoint: str | Path | None = None,
                            parent: str | None = None, status: str = "candidate",
                            metrics: dict | None = None, meta: dict | None = None) -> VersionRecord:
@@ -56,7 +45,7 @@ def register_model_version(ws: Workspace, name: str, checkpoint: str | Path | No
     if status not in STATUSES:
         raise TeelabError(f"model status must be one of {', '.join(STATUSES)}, got {status!r}")
     if checkpoint is not None:
-        checkpoint = _stored_path(ws, checkpoint)
+        checkpoint = ws.to_stored(checkpoint)
     with ws.write() as session:
         if session.scalar(select(ModelVersion.id).where(ModelVersion.name == name)):
             raise TeelabError(f"model version {name!r} exists already")
@@ -122,7 +111,7 @@ def update_model_version(ws: Workspace, name: str, *, status: str | None = None,
         if status is not None:
             row.status = status
         if checkpoint is not None:
-            row.checkpoint = _stored_path(ws, checkpoint)
+            row.checkpoint = ws.to_stored(checkpoint)
         if metrics is not None:
             row.metrics = metrics
         if meta:

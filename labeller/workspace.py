@@ -116,6 +116,22 @@ class Workspace:
     def media_path(self, image: Image) -> Path:
         return self.media_dir / image.media_name
 
+    # -- paths the store keeps (checkpoints, run folders) ---------------------------------
+    # The one rule, so that a workspace means the same whether it was opened by a relative
+    # path, an absolute one or a symlink, from any working directory.
+    def to_stored(self, path: str | Path) -> str:
+        """``path`` (absolute, or relative to the working directory, as this process names
+        it) as the store keeps it: relative to the workspace where it lies inside, else
+        absolute."""
+        full = Path(path).resolve()
+        root = self.path.resolve()
+        return full.relative_to(root).as_posix() if full.is_relative_to(root) else str(full)
+
+    def resolve(self, stored: str | Path) -> Path:
+        """The file a stored path names: relative ones lie inside the workspace."""
+        path = Path(stored)
+        return path if path.is_absolute() else self.path / path
+
     def session(self) -> Session:
         return self.sessions()
 

@@ -15,6 +15,7 @@ import viser.uplot as uplot
 
 from labeller import versions
 from labeller.workspace import Workspace
+from model.checkpoint import checkpoint_paths
 
 CURVE_COLORS = ("#e69f00", "#56b4e9", "#009e73", "#d55e00", "#cc79a7", "#0072b2")
 
@@ -67,10 +68,8 @@ def model_summary(ws: Workspace) -> ModelSummary:
         return ModelSummary(None, note="No active model in this workspace yet.",
                             can_preannotate=False)
     checkpoint = active.checkpoint_path(ws)
-    run_dir = Path(active.meta["run_dir"]) if active.meta.get("run_dir") else (
+    run_dir = ws.resolve(active.meta["run_dir"]) if active.meta.get("run_dir") else (
         checkpoint.parent if checkpoint is not None else None)
-    if run_dir is not None and not run_dir.is_absolute():
-        run_dir = ws.path / run_dir
     curves = read_curves(run_dir / "metrics.jsonl") if run_dir is not None else {}
     reason = model_unusable(ws, active)
     return ModelSummary(active.name, status=active.status,
@@ -84,7 +83,7 @@ def model_unusable(ws: Workspace, active) -> str | None:
     if active is None:
         return "no active model"
     checkpoint = active.checkpoint_path(ws)
-    if checkpoint is None or not checkpoint.with_suffix(".safetensors").is_file():
+    if checkpoint is None or not checkpoint_paths(checkpoint)[0].is_file():
         return f"model {active.name} has no checkpoint file"
     return None
 

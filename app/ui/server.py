@@ -225,7 +225,10 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
     threading.Thread(target=renew, name="teelab-lock-renewal", daemon=True).start()
     threading.Thread(target=watch_runs, name="teelab-run-progress", daemon=True).start()
     scheduler = retrain.RetrainScheduler(ws, on_change=hub.run_changed).start()
-    print(f"teelab: serving {workspace} at http://{host}:{port}", flush=True)
+    model = hub.model_summary()
+    usable = "" if model.can_preannotate else f" ({model.note or 'not usable'})"
+    print(f"teelab: serving {workspace} at http://{host}:{port}; active model: "
+          f"{model.name or 'none'}{usable}", flush=True)
     try:
         stop.wait()
     finally:

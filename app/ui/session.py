@@ -37,6 +37,10 @@ from model.errors import TeelabError
 TRACE = bool(os.environ.get("TEELAB_UI_TRACE"))  # print each action's server time
 EDGE_REACH_PX = 12.0  # screen-ish distance within which a shift+click adds a vertex
 
+# The first screen's one line on what to do (a constant: nothing from the store in it).
+FIRST_STEPS = ("Click a garment to select it, press **Y** to accept its proposal, **N** for "
+               "the next image, **H** for help.")
+
 
 class AnnotatorSession:
     def __init__(self, hub, client: viser.ClientHandle, user: str) -> None:
@@ -57,6 +61,7 @@ class AnnotatorSession:
     def build(self) -> None:
         gui = self.client.gui
         self.header = gui.add_markdown(self._header())
+        gui.add_markdown(FIRST_STEPS)
         gui.add_button("Not you? Switch annotator", color="gray").on_click(
             lambda _e: self.act("switch_annotator"))
         self.queue_panel = QueuePanel(gui, self.act, self.walker.mode)
