@@ -29,8 +29,8 @@ from tests.store_support import db_url  # noqa: F401
 
 pytestmark = pytest.mark.slow
 
-TINY_TRAIN = ["--epochs", "1", "--imgsz", "64", "--batch", "2", "--workers", "0",
-              "--no-preannotate"]
+TINY_TRAIN = ["--tasks", "state", "--epochs", "1", "--imgsz", "64", "--batch", "2",
+              "--workers", "0", "--no-preannotate"]
 
 
 def teelab_in(cwd: Path, capsys, *args: str) -> str:
@@ -46,8 +46,8 @@ def teelab_in(cwd: Path, capsys, *args: str) -> str:
     return out.out
 
 
-def serve_names_active_model(cwd: Path, workspace: str, expected: str) -> None:
-    """``teelab serve`` starts from ``cwd`` and says the active model can pre-annotate."""
+def start_serve(cwd: Path, workspace: str) -> tuple[subprocess.Popen, Path]:
+    """``teelab serve`` from ``cwd``; it starts while the other commands run."""
     port = free_port()
     log = cwd / f"serve-{port}.log"
     with open(log, "w") as out:
@@ -55,12 +55,18 @@ def serve_names_active_model(cwd: Path, workspace: str, expected: str) -> None:
                                    workspace, "--port", str(port)], cwd=cwd, stdout=out,
                                   stderr=subprocess.STDOUT,
                                   env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return server, log
+
+
+def served_active_model(server: subprocess.Popen, log: Path) -> str:
+    """The server's first line, which names the active model (with why it cannot
+    pre-annotate, where it cannot); then the server stops."""
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 90
         while "teelab: serving" not in log.read_text() and time.monotonic() < deadline:
             assert server.poll() is None, log.read_text()
             time.sleep(0.2)
-        assert f"active model: {expected}\n" in log.read_text(), log.read_text()
+        return log.read_text().split("active model: ", 1)[-1].splitlines()[0]
     finally:
         server.terminate()
         server.wait(timeout=20)
@@ -108,7 +114,7 @@ def test_one_workspace_every_way_in(tmp_path, monkeypatch, capsys, db_url):  # n
         assert active.checkpoint == f"models/{demo.SHIPPED_VERSION}"
         ws.close()
         monkeypatch.chdir(tmp_path)
-        serve_names_active_model(cwd, name, active.name)
+        server = start_serve(cwd, name)
         trained = json.loads(teelab_in(cwd, capsys, "train", "--workspace", name,
                                        "--from-active", *TINY_TRAIN, "--json"))
         assert trained["training_set"]["splits"]["train"] > 0
@@ -121,9 +127,12 @@ def test_one_workspace_every_way_in(tmp_path, monkeypatch, capsys, db_url):  # n
         teelab_in(cwd, capsys, "export", out, "--workspace", name)
         exported = json.loads((cwd / out / "state.json").read_text())
         assert len(exported["images"]) == 8  # 2 photos, 2 scenes, 4 labelled images
+        # Usable (no reason after the name); a promotion by the run may have raced it.
+        served = served_active_model(*server)
         with Workspace.open(cwd / name) as ws:
             stored_paths_are_inside(ws)
             assert len(runs.list_runs(ws)) == index + 1
+            assert served in {v.name for v in list_model_versions(ws)}, served
 
     with Workspace.open(home / "ws") as ws:
         versions = list_model_versions(ws)

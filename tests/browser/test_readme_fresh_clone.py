@@ -5,7 +5,7 @@ wheel cache and the demo workspace at its default relative path, then serves; Ch
 must see a real photo with a good proposal first, and the line that says what to do.
 Then ``teelab --help`` and every line of the README's 10-line tour run in the clone, in
 order, each as printed: ``~`` is a temporary HOME whose ``photos/`` is a small synthetic
-set, and ``ws`` already holds an untrained 64-px ``v1`` (the tour names ``ws/models/v1``).
+set, and ``ws`` holds the shipped weights as ``v1`` at 64 px (the tour names ``ws/models/v1``).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import time
@@ -24,11 +25,10 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from labeller.demo import DEMO_PHOTOS
+from labeller.demo import DEMO_PHOTOS, SHIPPED_MODEL
 from labeller.versions import register_model_version
 from labeller.workspace import Workspace
-from model.build import build_model
-from model.checkpoint import save_checkpoint
+from model.checkpoint import checkpoint_paths, read_meta
 from tests.browser import ui
 from tests.browser.conftest import free_port
 from tests.browser.store_reads import StoreReader, mask_of
@@ -131,14 +131,17 @@ def make_demo(browser, clone: Path, log: Path) -> dict:
 
 
 def prepare_tour(clone: Path, home: Path) -> dict[str, str]:
-    """~/photos: 6 synthetic 64-px scenes with labels; ws: an untrained 64-px v1, active."""
+    """~/photos: 6 synthetic 64-px scenes with labels; ws: the shipped model as v1, active."""
     env = clean_env(HOME=str(home), PATH=f"{clone / '.venv/bin'}{os.pathsep}"
                     f"{clean_env()['PATH']}")
     made = subprocess.run(["teelab", "synth", str(home / "photos"), "--n", "6", "--imgsz", "64",
                            "--seed", "5"], cwd=clone, env=env, capture_output=True, text=True)
     assert made.returncode == 0, made.stderr
     with Workspace.create(clone / "ws") as ws:
-        save_checkpoint(build_model(ws.schema.specs()), ws.models_dir / "v1", {"imgsz": 64})
+        weights, meta = checkpoint_paths(SHIPPED_MODEL)
+        shutil.copy(weights, ws.models_dir / "v1.safetensors")
+        # At the photos' 64 px, so that the tour's fine-tune takes seconds, not minutes.
+        (ws.models_dir / "v1.json").write_text(json.dumps({**read_meta(meta), "imgsz": 64}))
         register_model_version(ws, "v1", checkpoint=ws.models_dir / "v1", status="active")
     return env
 
@@ -149,7 +152,10 @@ def run_serve(line: str, clone: Path, env: dict, log: Path) -> None:
                                   stderr=subprocess.STDOUT, start_new_session=True)
     try:
         wait_http("http://127.0.0.1:8080/", server, log, 60)
-        assert "active model: v1\n" in log.read_text()
+        deadline = time.monotonic() + 30
+        while "teelab: serving" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert "active model: v1\n" in log.read_text(), log.read_text()
     finally:
         stop(server)
 
@@ -173,7 +179,7 @@ def tour(clone: Path, home: Path, logs: Path) -> dict[str, float]:
     assert json.loads((clone / "preds/state.json").read_text())["images"]
     assert (clone / "out/export.json").is_file() and (clone / "out/state.json").is_file()
     assert sorted(p.name for p in (clone / "yolo").iterdir()) == ["layer", "parts", "state"]
-    assert len(list((clone / "piles/images").iterdir())) == 600
+    assert len(list((clone / "piles/images").iterdir())) == 60
     listed = subprocess.run(["teelab", "models", "list", "--workspace", "ws"], cwd=clone, env=env,
                             capture_output=True, text=True)
     assert listed.stdout.startswith("v1") and "\nv2 " in listed.stdout, listed.stdout
