@@ -8,7 +8,7 @@ import pytest
 from labeller import edits, import_predictions
 from labeller.importer import import_source
 from labeller.locks import lock_image
-from labeller.queue import next_image, progress
+from labeller.queue import next_image, progress, set_priorities
 from labeller.records import load_image
 from model import dataset_folder as dsf
 from model.errors import TeelabError
@@ -47,6 +47,20 @@ def test_label_mode_gives_the_most_uncertain_unreviewed_image_first(proposed):
     rec = load_image(ws, expected[0])
     edits.mark_reviewed(ws, "ann", rec.id, rec.version)
     assert next_image(ws, "ann", "label") == expected[1]
+
+
+def test_label_mode_takes_higher_priority_first_then_the_most_uncertain(proposed):
+    ws, ids = proposed
+    surest, second_surest = ids[4], ids[0]  # scores 0.95 and 0.9
+    version = load_image(ws, surest).version
+    set_priorities(ws, {surest: 2, second_surest: 1})
+    by_uncertainty = [ids[i] for i in sorted(range(N), key=lambda i: SCORES[i])]
+    rest = [i for i in by_uncertainty if i not in (surest, second_surest)]
+    seen = []
+    for _ in range(N):
+        seen.append(next_image(ws, "ann", "label", skip=seen))
+    assert seen == [surest, second_surest, *rest]
+    assert load_image(ws, surest).version == version  # a priority is not an edit
 
 
 def test_two_annotators_never_get_the_same_image(proposed):
