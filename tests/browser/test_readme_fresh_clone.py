@@ -40,7 +40,7 @@ README = REPO / "README.md"
 DEMO_WORKSPACE = "teelab-workspace"  # `teelab demo`'s default, relative to the clone
 RESULTS = REPO / "docs" / "bench-results" / "make-demo.json"
 FIRST_STEPS_SHOWN = "Click a garment to select it, press Y to accept its proposal"
-PAGE_LIMIT_S = 600
+PAGE_LIMIT_S = 1800  # a guard, not a target: the venv alone took 10 min at load 15
 
 
 def readme_block(after: str) -> list[str]:
