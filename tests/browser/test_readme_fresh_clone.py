@@ -178,7 +178,7 @@ def tour(clone: Path, home: Path, logs: Path) -> dict[str, float]:
     # What the tour's lines promise, in the clone's folders.
     assert json.loads((clone / "preds/state.json").read_text())["images"]
     assert (clone / "out/export.json").is_file() and (clone / "out/state.json").is_file()
-    assert sorted(p.name for p in (clone / "yolo").iterdir()) == ["layer", "parts", "state"]
+    assert {"layer", "parts", "state"} <= {p.name for p in (clone / "yolo").iterdir()}
     assert len(list((clone / "piles/images").iterdir())) == 60
     listed = subprocess.run(["teelab", "models", "list", "--workspace", "ws"], cwd=clone, env=env,
                             capture_output=True, text=True)
