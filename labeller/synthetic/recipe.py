@@ -151,6 +151,7 @@ class FreshScenes:
     def __init__(self, recipe: Recipe, root: Path, seed: int) -> None:
         self.recipe, self.root, self.seed = recipe, Path(root), int(seed)
         self._next: tuple[int, threading.Thread, list] | None = None
+        self._current: int | None = None  # the epoch whose folder was handed out last
 
     def _folder(self, epoch: int) -> Path:
         return self.root / ("even" if epoch % 2 == 0 else "odd")
@@ -164,6 +165,8 @@ class FreshScenes:
             errors.append(exc)
 
     def folder_for(self, epoch: int) -> Path:
+        if epoch == self._current:  # asked again (the run's set-up, then its first epoch)
+            return self._folder(epoch)
         if self._next is not None and self._next[0] == epoch:
             _, thread, errors = self._next
             thread.join()
@@ -175,5 +178,5 @@ class FreshScenes:
         errors_next: list = []
         thread = threading.Thread(target=self._write, args=(epoch + 1, errors_next), daemon=True)
         thread.start()
-        self._next = (epoch + 1, thread, errors_next)
+        self._next, self._current = (epoch + 1, thread, errors_next), epoch
         return self._folder(epoch)

@@ -74,6 +74,10 @@ def test_fresh_scenes_give_each_epoch_its_own_mix(mix_file, tmp_path):
     fresh = FreshScenes(load_recipe(mix_file), tmp_path / "fresh", seed=1)
     epoch0 = fresh.folder_for(0)
     first = (epoch0 / "state.json").read_bytes()
+    written = (epoch0 / "state.json").stat().st_mtime_ns
+    # Asked again for the same epoch (train's set-up, then its first epoch): the same folder,
+    # not written again while the next epoch's mix is being written beside it.
+    assert fresh.folder_for(0) == epoch0 and (epoch0 / "state.json").stat().st_mtime_ns == written
     epoch1 = fresh.folder_for(1)  # written in the background while epoch 0 "trained"
     assert epoch1 != epoch0 and (epoch1 / "state.json").read_bytes() != first
     images = json.loads((epoch1 / "state.json").read_text())["images"]
