@@ -175,5 +175,5 @@ def test_cli_gives_the_same_bytes_in_another_process(teelab, tmp_path):
                         env={"PYTHONHASHSEED": hashseed})
         assert result.returncode == 0, result.stderr
     files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
-    assert len(files) == 6 + 3
+    assert len(files) == 6 + 4  # the images, state, layer, parts and grasp files
     assert all((first / f).read_bytes() == (second / f).read_bytes() for f in files)

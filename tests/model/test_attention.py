@@ -47,4 +47,9 @@ def test_attention_gets_gradients_for_every_parameter():
         cell.attention.gamma.fill_(0.5)
         cell.net3[1].weight.fill_(1.0)
     cell(torch.randn(2, 8, 8, 8)).sum().backward()
-    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in cell.parameters())
+    # The key projection's bias adds q.b to every logit of query q alike, and a softmax over
+    # the keys ignores that: its true gradient is zero (what shows is rounding noise, exactly
+    # 0.0 on one thread), so it is the one parameter left out.
+    blind = {"attention.key.bias"}
+    assert all(p.grad is not None and p.grad.abs().sum() > 0
+               for name, p in cell.named_parameters() if name not in blind)

@@ -134,8 +134,9 @@ def test_three_task_model_overfits_four_images(one_thread):
     assert set(report) == {"state", "layer", "parts"}
 
     recalibrate_batchnorm(model, batch["images"])
-    predictions = Predictor(model, imgsz=IMGSZ, conf=0.25).predict([image for image, _ in scenes])
-    assert not model.training
+    predictor = Predictor(model, imgsz=IMGSZ, conf=0.25)
+    predictions = predictor.predict([image for image, _ in scenes])
+    assert not predictor.model.training and predictor.model is not model  # a folded copy runs
     for (_, labels), per_task in zip(scenes, predictions, strict=True):
         for task, instances in labels.items():
             found = per_task[task]
