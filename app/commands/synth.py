@@ -87,17 +87,21 @@ def run(args: argparse.Namespace) -> int:
     return _finish(args, report)
 
 
+def _refuse_scene_options(args: argparse.Namespace, why: str) -> None:
+    """A preset or a recipe decides the scenes: any option that would too is an error."""
+    given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes), ("--paste-from", args.paste_from),
+                                      ("--textures-from", args.textures_from),
+                                      ("--pile-garments", args.pile_garments), ("--pile-keep", args.pile_keep),
+                                      ("--camera", args.camera or None)) if value is not None]
+    if given:
+        raise TeelabError(f"{why}; drop {', '.join(given)}")
+
+
 def _preset(args: argparse.Namespace) -> int:
     from labeller.synthetic.benchmark import write_pile_benchmark
     from labeller.synthetic.writer import prepare_out
 
-    given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes),
-                                      ("--textures-from", args.textures_from),
-                                      ("--paste-from", args.paste_from), ("--pile-garments", args.pile_garments),
-                                      ("--pile-keep", args.pile_keep),
-                                      ("--camera", args.camera or None)) if value is not None]
-    if given:
-        raise TeelabError(f"--preset {args.preset} fixes the data; drop {', '.join(given)}")
+    _refuse_scene_options(args, f"--preset {args.preset} fixes the data")
     prepare_out(args.out, args.force)
     return _finish(args, write_pile_benchmark(args.out, force=args.force, progress=True))
 
@@ -105,13 +109,7 @@ def _preset(args: argparse.Namespace) -> int:
 def _recipe(args: argparse.Namespace) -> int:
     from labeller.synthetic.recipe import load_recipe, write_mix
 
-    given = [flag for flag, value in (("--n", args.n), ("--scenes", args.scenes), ("--paste-from", args.paste_from),
-                                      ("--textures-from", args.textures_from),
-                                      ("--pile-garments", args.pile_garments), ("--pile-keep", args.pile_keep),
-                                      ("--camera", args.camera or None))
-             if value is not None]
-    if given:
-        raise TeelabError(f"--recipe says what to draw; drop {', '.join(given)}")
+    _refuse_scene_options(args, "--recipe says what to draw")
     imgsz = args.imgsz if args.imgsz != 640 else None
     recipe = load_recipe(args.recipe, imgsz=imgsz)
     return _finish(args, write_mix(args.out, recipe, args.seed, force=args.force, progress=True))
