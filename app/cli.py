@@ -25,7 +25,16 @@ def command_module(name: str):
     return importlib.import_module(f"app.commands.{name}_" if name == "import" else f"app.commands.{name}")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def named_command(argv: Sequence[str]) -> str | None:
+    """The sub-command ``argv`` names, if any: the top-level parser has no options of its
+    own besides ``--help``, so it is the first word."""
+    return argv[0] if argv and argv[0] in COMMANDS else None
+
+
+def build_parser(only: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The whole CLI. ``only``: the commands whose arguments are added (default: all). The
+    others keep their name and summary, which is all that ``teelab --help`` prints, and
+    their modules are not imported."""
     parser = _Parser(
         prog="teelab",
         description="Label and review t-shirts on tables, with a multi-task model in the loop.",
@@ -34,13 +43,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name, summary in COMMANDS.items():
         command = sub.add_parser(name, help=summary, description=summary)
-        command_module(name).add_arguments(command)
+        if only is None or name in only:
+            command_module(name).add_arguments(command)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     prefer_passive_waiting()  # before any command imports torch (see model.threads)
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Only the named command's module is imported (and its arguments built): start-up cost.
+    named = named_command(argv)
+    args = build_parser(only=[named] if named else []).parse_args(argv)
     try:
         return int(command_module(args.command).run(args) or 0)
     except TeelabError as exc:

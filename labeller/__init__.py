@@ -1,6 +1,6 @@
-"""The labelling domain: schema, dataset folders, synthetic piles, edits, review queue."""
+"""The labelling domain: schema, dataset folders, synthetic piles, edits, review queue.
 
-from labeller.preannotate import import_predictions, preannotate  # noqa: E402
-from labeller.training_set import build_training_set  # noqa: E402
-
-__all__ = ["build_training_set", "import_predictions", "preannotate"]
+Empty on purpose: importing one ``labeller.*`` module must not pull in the others (OpenCV,
+pycocotools, the model), so that commands such as ``teelab models list`` start quickly.
+Import what you need from its module, e.g. ``from labeller.preannotate import preannotate``.
+"""

@@ -24,9 +24,9 @@ from tqdm import tqdm
 
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
+from labeller.clock import utcnow
 from labeller.coco_reader import task_order
 from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
 from model import dataset_folder as dsf
 from model.errors import TeelabError

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from db.models import Image, ImageTask
 from labeller import geometry, media, yolo, yolo_attach
+from labeller.clock import utcnow
 from labeller.coco_reader import (
     CocoTask,
     ImageLabels,
@@ -30,7 +31,7 @@ from labeller.coco_reader import (
     shapes_for_image,
 )
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 from model import dataset_folder as dsf

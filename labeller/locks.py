@@ -15,7 +15,7 @@ from sqlalchemy import case, or_, update
 from sqlalchemy.orm import Session
 
 from db.models import Image
-from labeller.shapes import utcnow
+from labeller.clock import utcnow
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 

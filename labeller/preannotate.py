@@ -26,13 +26,14 @@ from tqdm import tqdm
 
 from db.models import Image, ModelVersion
 from labeller import audit, geometry
+from labeller.clock import utcnow
 from labeller.coco_reader import read_task_files, shapes_for_image, task_order
 from labeller.consistency import TABLE
 from labeller.locks import free_for
 from labeller.media import BadImage, content_hash, read_bgr, read_image_file
 from labeller.records import load_shapes
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.versions import get_model_version, register_model_version
 from labeller.workspace import Workspace

@@ -22,8 +22,8 @@ from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
 from db.models import Image
+from labeller.clock import utcnow
 from labeller.locks import LOCK_TTL_S, try_lock
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 

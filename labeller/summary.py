@@ -8,16 +8,19 @@ Bump ``SUMMARY_VERSION`` when the rules change: workspaces recompute on open.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
-from tqdm import tqdm
 
 from db.models import Image
-from labeller import geometry
-from labeller.consistency import find_issues
-from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records
-from labeller.workspace import Workspace
+
+if TYPE_CHECKING:
+    from labeller.records import ShapeRecord
+    from labeller.workspace import Workspace
+
+# Every Workspace.open reads SUMMARY_VERSION, so the rules' own imports (geometry: OpenCV,
+# pycocotools; consistency; records; tqdm) wait until a summary is really computed.
 
 SUMMARY_VERSION = 1
 # A person's polygon that overlaps the model's by less than this is a disagreement.
@@ -28,6 +31,8 @@ BATCH = 500
 def disagreements(shapes: Sequence[ShapeRecord], model_ran: bool) -> int:
     """Places where a person and the model disagree: a rejected proposal (spurious), a
     shape a person added where the model ran (missing), a changed class, a redrawn polygon."""
+    from labeller import geometry
+
     count = 0
     for shape in shapes:
         if shape.source == "model" and shape.status == "rejected":
@@ -49,6 +54,9 @@ def disagreements(shapes: Sequence[ShapeRecord], model_ran: bool) -> int:
 def refresh_image(session: Session, ws: Workspace, image: Image,
                   shapes: Sequence[ShapeRecord] | None = None) -> None:
     """Recomputes ``image``'s summary columns from its shapes (loaded unless given)."""
+    from labeller.consistency import find_issues
+    from labeller.records import load_shapes, model_version_names, shape_records
+
     if shapes is None:
         shapes = shape_records(load_shapes(session, image.id), ws.catalog,
                                model_version_names(session))
@@ -74,6 +82,8 @@ def refresh_image(session: Session, ws: Workspace, image: Image,
 
 def refresh_summaries(ws: Workspace, image_ids: Sequence[int]) -> None:
     """Recomputes the summaries of many images, one transaction per batch."""
+    from tqdm import tqdm
+
     ids = list(image_ids)
     with tqdm(total=len(ids), desc="image summaries", unit="img", leave=False,
               disable=None) as bar:

@@ -24,7 +24,7 @@ from sqlalchemy import func, select, text
 from sqlalchemy.exc import OperationalError
 
 from db.models import Image, ModelVersion, TrainingRun
-from labeller.shapes import utcnow
+from labeller.clock import utcnow
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from sqlalchemy import select, update
 
 from db.models import ModelVersion
-from labeller.shapes import utcnow
+from labeller.clock import utcnow
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 

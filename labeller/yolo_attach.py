@@ -21,11 +21,12 @@ from sqlalchemy import update
 
 from db.models import Image, ImageTask
 from labeller import audit, geometry
+from labeller.clock import utcnow
 from labeller.coco_reader import ImageLabels, PendingShape
 from labeller.locks import free_for
 from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 

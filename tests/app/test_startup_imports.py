@@ -54,7 +54,11 @@ def test_help_and_argument_errors_import_no_network(tmp_path, args):
     assert result.returncode in (0, 2), result.stderr
     assert "Traceback" not in result.stderr
     assert not modules & set(NETWORK), sorted(modules & set(NETWORK))
-    assert "app.commands.predict" in modules  # the parser was built: the check saw the CLI
+    # The parser was built (the check saw the CLI), with the named command's arguments only.
+    named = {f"app.commands.{args[0]}"} if args[0] in ("predict", "train", "serve") else set()
+    assert "app.commands" in modules and named <= modules
+    assert {m for m in modules if m.startswith("app.commands.")} - named <= {
+        "app.commands.workspace_args"}, sorted(modules)
 
 
 def test_store_commands_import_no_network(workspace_with_photos):
@@ -66,3 +70,13 @@ def test_store_commands_import_no_network(workspace_with_photos):
         assert result.returncode == 0, (args, result.stderr)
         assert not modules & set(NETWORK), (args, sorted(modules & set(NETWORK)))
     assert sorted(p.name for p in (folder / "out" / "images").iterdir()) == ["p0.png", "p1.png", "p2.png"]
+
+
+def test_listing_versions_of_a_migrated_store_imports_no_alembic_or_opencv(workspace_with_photos):
+    """A store already at the newest migration is opened without Alembic, and listing its
+    versions needs neither OpenCV, pycocotools nor NumPy."""
+    folder, _ = workspace_with_photos
+    result, modules = imported(folder, "models", "list", "--workspace", "ws")
+    assert result.returncode == 0, result.stderr
+    heavy = {m.split(".")[0] for m in modules} & {"alembic", "cv2", "pycocotools", "numpy"}
+    assert not heavy, sorted(heavy)

@@ -5,6 +5,10 @@ All three run as child processes, taking turns, five rounds; a child's CPU time 
 system) comes from ``getrusage(RUSAGE_CHILDREN)`` around it, so the load other processes
 put on the machine inflates it far less than it would wall-clock time. Target: each
 command's median under 0.3x the median of ``python -c "import torch"``.
+
+The children may write bytecode caches (``PYTHONDONTWRITEBYTECODE`` is dropped) and one
+untimed round runs first: a user's second command finds teelab's modules compiled, as it
+finds torch's, which pip compiled when it installed it.
 """
 
 from __future__ import annotations
@@ -24,10 +28,16 @@ TARGET = 0.3
 ROUNDS = 5
 
 
+def child_env() -> dict[str, str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def cpu_seconds(args: list[str], cwd) -> float:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=300,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})
+                            env=child_env())
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert result.returncode == 0, result.stderr
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -38,10 +48,12 @@ def test_help_and_models_list_cost_under_a_third_of_import_torch(tmp_path):
     cv2.imwrite(str(tmp_path / "photos" / "a.png"), np.zeros((8, 8, 3), np.uint8))
     teelab = [sys.executable, "-m", "app.cli"]
     subprocess.run([*teelab, "import", "photos", "--workspace", "ws"], cwd=tmp_path, check=True,
-                   capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+                   capture_output=True, env=child_env())
     commands = {"import torch": [sys.executable, "-c", "import torch"],
                 "teelab --help": [*teelab, "--help"],
                 "teelab models list": [*teelab, "models", "list", "--workspace", "ws"]}
+    for args in commands.values():  # the untimed round
+        cpu_seconds(args, tmp_path)
     times: dict[str, list[float]] = {name: [] for name in commands}
     for _ in range(ROUNDS):
         for name, args in commands.items():

@@ -5,10 +5,11 @@ from datetime import datetime
 
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlalchemy import inspect, text
 
 from db.engine import make_engine, sqlite_url
-from db.migrate import current_revision, head_revision, upgrade
+from db.migrate import alembic_config, current_revision, head_revision, upgrade
 from db.models import Base
 from labeller.summary import SUMMARY_VERSION
 from labeller.workspace import CONFIG_FILE, DB_FILE, Workspace
@@ -29,6 +30,17 @@ def test_migrations_build_exactly_the_models(tmp_path, db_url):  # noqa: F811
     names = {ix["name"] for ix in inspect(engine).get_indexes("images")}
     assert {"ix_images_label_queue", "ix_images_error_queue",
             "ix_images_occluded_queue"} <= names
+    engine.dispose()
+
+
+def test_head_read_from_the_scripts_is_alembics_head(tmp_path):
+    assert head_revision() == ScriptDirectory.from_config(alembic_config()).get_current_head()
+    engine = make_engine(sqlite_url(tmp_path / "t.db"))
+    assert current_revision(engine) is None  # never migrated: no version table
+    upgrade(engine, "0001")
+    assert current_revision(engine) == "0001"
+    upgrade(engine)  # behind head: Alembic runs
+    assert current_revision(engine) == head_revision()
     engine.dispose()
 
 

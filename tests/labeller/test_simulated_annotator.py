@@ -11,9 +11,9 @@ from pycocotools import mask as mask_utils
 from sqlalchemy import func, select
 
 from db.models import AuditEntry
-from labeller import import_predictions
 from labeller.exporter import export_store
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import image_ids, load_image
 from labeller.simulated_annotator import ACCEPT_IOU, SimulatedAnnotator, read_truth
 from labeller.synthetic import generate_dataset

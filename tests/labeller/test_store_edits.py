@@ -8,10 +8,10 @@ from sqlalchemy import select, update
 
 from db.models import AuditEntry, Image
 from labeller import edits
+from labeller.clock import utcnow
 from labeller.importer import import_source
 from labeller.locks import ImageHeldError, StaleEditError, lock_image, release_image
 from labeller.records import load_image
-from labeller.shapes import utcnow
 from model.errors import TeelabError
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from labeller import edits, geometry, import_predictions
+from labeller import edits, geometry
 from labeller.exporter import export_store, unique_names
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import load_image
 from labeller.workspace import Workspace
 from labeller.yolo import read_data_yaml, split_folders

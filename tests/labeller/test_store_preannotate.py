@@ -14,8 +14,9 @@ import pytest
 from sqlalchemy import func, select
 
 from db.models import AuditEntry
-from labeller import edits, geometry, import_predictions, preannotate
+from labeller import edits, geometry
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions, preannotate
 from labeller.records import load_image
 from labeller.versions import register_model_version
 from model import dataset_folder as dsf

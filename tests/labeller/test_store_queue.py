@@ -5,9 +5,10 @@ import shutil
 
 import pytest
 
-from labeller import edits, import_predictions
+from labeller import edits
 from labeller.importer import import_source
 from labeller.locks import lock_image
+from labeller.preannotate import import_predictions
 from labeller.queue import next_image, progress, set_priorities
 from labeller.records import load_image
 from model import dataset_folder as dsf

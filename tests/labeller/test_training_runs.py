@@ -10,7 +10,7 @@ from datetime import timedelta
 import pytest
 
 from labeller import training_runs as runs
-from labeller.shapes import utcnow
+from labeller.clock import utcnow
 from labeller.versions import get_model_version, register_model_version
 from tests.store_support import db_url, workspace  # noqa: F401
 

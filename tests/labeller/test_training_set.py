@@ -9,9 +9,11 @@ from pycocotools.coco import COCO
 from sqlalchemy import select
 
 from db.models import Image
-from labeller import build_training_set, edits, import_predictions
+from labeller import edits
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import load_image
+from labeller.training_set import build_training_set
 from model import dataset_folder as dsf
 from model.errors import TeelabError
 from tests.labeller.test_store_preannotate import predictions_folder
