@@ -21,8 +21,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def command_module(name: str):
-    # "import" is a keyword, so its module is import_.py.
-    return importlib.import_module(f"app.commands.{name}_" if name == "import" else f"app.commands.{name}")
+    # "import" is a keyword, so its module is import_.py; "export-model" is export_model.py.
+    module = name.replace("-", "_") + ("_" if name == "import" else "")
+    return importlib.import_module(f"app.commands.{module}")
 
 
 def named_command(argv: Sequence[str]) -> str | None:

@@ -75,12 +75,12 @@ def _synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _seconds(run, device: torch.device) -> float:
+def _seconds(run, device: torch.device, clock=time.perf_counter) -> float:
     _synchronize(device)
-    start = time.perf_counter()
+    start = clock()
     run()
     _synchronize(device)
-    return time.perf_counter() - start
+    return clock() - start
 
 
 def bench_combination(singles: dict, combo_model, images: torch.Tensor, repeats: int,
@@ -151,12 +151,37 @@ class FusionRow:
     unfolded_fraction: float
     inference_fraction: float
     inference_fraction_of_minima: float
+    # The same model exported to ONNX and run by onnxruntime (None: onnx not installed).
+    onnx_ms: float | None = None
+    onnx_fraction: float | None = None
 
     to_json = BenchRow.to_json
 
 
-def conv_throughput(device: torch.device, repeats: int, warmup: int) -> tuple[float, float]:
-    """(median, best) GFLOP/s of :data:`REFERENCE_CONV`, in the faster memory format."""
+def _onnx_runner(model: nn.Module, imgsz: int, device: torch.device):
+    """``model`` exported to ONNX in a temporary folder and loaded by onnxruntime, as a
+    callable like the model; None where onnx/onnxruntime are not installed or not CPU."""
+    import importlib.util
+    import tempfile
+
+    if device.type != "cpu" or not all(importlib.util.find_spec(name)
+                                       for name in ("onnx", "onnxruntime")):
+        return None
+    from model.onnx_export import export_onnx
+    from model.onnx_network import OnnxNetwork
+
+    with tempfile.TemporaryDirectory() as folder:
+        path, _ = export_onnx(model, {"imgsz": imgsz, "tasks": [s.to_json() for s in model.specs.values()],
+                                      "scale": model.scale, "head": model.head_variant},
+                              f"{folder}/bench.onnx")
+        return OnnxNetwork(path)  # the session holds the graph; the file may go
+
+
+def conv_throughput(device: torch.device, repeats: int, warmup: int,
+                    clock=time.perf_counter) -> tuple[float, float]:
+    """(median, best) GFLOP/s of :data:`REFERENCE_CONV`, in the faster memory format.
+    ``clock``: ``time.process_time`` gives CPU seconds, which a loaded machine inflates
+    far less than wall time (one thread)."""
     channels, side = REFERENCE_CONV
     gflop = 2 * channels * channels * 9 * side * side / 1e9
     best_median, best = 0.0, 0.0
@@ -166,7 +191,7 @@ def conv_throughput(device: torch.device, repeats: int, warmup: int) -> tuple[fl
         with torch.inference_mode():
             for _ in range(warmup):
                 conv(x)
-            times = [_seconds(lambda c=conv, x=x: c(x), device) for _ in range(repeats)]
+            times = [_seconds(lambda c=conv, x=x: c(x), device, clock) for _ in range(repeats)]
         best_median = max(best_median, gflop / statistics.median(times))
         best = max(best, gflop / min(times))
     return best_median, best
@@ -174,8 +199,9 @@ def conv_throughput(device: torch.device, repeats: int, warmup: int) -> tuple[fl
 
 def run_fusion_bench(imgsz: int = 640, batch: int = 1, device: str = "cpu", repeats: int = 10,
                      warmup: int = 2, num_classes: int = 7) -> FusionRow:
-    """Latency of the one-task yolov8 segment model unfolded, folded and as the Predictor
-    runs it, timed in turns, and its achieved GFLOP/s over the reference conv's."""
+    """Latency of the one-task yolov8 segment model unfolded (torch eager), folded, as the
+    Predictor runs it and through onnxruntime, timed in turns, and its achieved GFLOP/s
+    over the reference conv's."""
     target = torch.device(device)
     torch.manual_seed(0)
     spec = TaskSpec("state", "segment", tuple(f"c{i}" for i in range(num_classes)))
@@ -184,6 +210,9 @@ def run_fusion_bench(imgsz: int = 640, batch: int = 1, device: str = "cpu", repe
     images = torch.rand(batch, 3, imgsz, imgsz, device=target)
     runs = {"unfolded": (unfolded, images), "folded": (fold_batch_norms(unfolded), images),
             "inference": (inference_model(unfolded, target), inference_input(images, target))}
+    onnx = _onnx_runner(unfolded, imgsz, target)
+    if onnx is not None:
+        runs["onnx"] = (onnx, images)
     times: dict[str, list[float]] = {name: [] for name in runs}
     with torch.inference_mode():
         for model, x in runs.values():
@@ -199,4 +228,6 @@ def run_fusion_bench(imgsz: int = 640, batch: int = 1, device: str = "cpu", repe
                      1000 * min(times["inference"]), conv_median,
                      gflops / median["unfolded"] / conv_median,
                      gflops / median["inference"] / conv_median,
-                     gflops / min(times["inference"]) / conv_best)
+                     gflops / min(times["inference"]) / conv_best,
+                     1000 * median["onnx"] if onnx else None,
+                     gflops / median["onnx"] / conv_median if onnx else None)

@@ -80,6 +80,12 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
 def read_meta(path: str | Path) -> dict:
     """The checkpoint's JSON, checked for the keys a model needs."""
     weights_path, json_path = checkpoint_paths(path)
+    return read_meta_file(json_path, weights_path)
+
+
+def read_meta_file(json_path: Path, weights_path: Path) -> dict:
+    """The JSON at ``json_path`` (beside ``weights_path``: safetensors or ONNX), checked
+    for the keys a model needs."""
     for needed in (json_path, weights_path):
         if not needed.is_file():
             raise TeelabError(f"checkpoint {needed} not found")

@@ -104,8 +104,9 @@ def match_instances(instances: list[Instance], targets: list[Instance],
 class Predictor:
     """Letterboxes, batches, runs the model under inference mode and post-processes.
 
-    ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors) or a
-    model with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
+    ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors), an
+    exported ``NAME.onnx`` (run by onnxruntime, see :mod:`model.onnx_network`) or a model
+    with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
@@ -113,17 +114,26 @@ class Predictor:
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
+        onnx = not given and Path(checkpoint_or_model).suffix == ".onnx"
         if given:
             model = checkpoint_or_model
+        elif onnx:
+            from model.onnx_network import OnnxNetwork
+            model = OnnxNetwork(checkpoint_or_model, device)
+            meta = model.meta
         else:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
         self.imgsz = int(imgsz or meta.get("imgsz") or getattr(model, "imgsz", None) or 640)
         if self.imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {self.imgsz}")
+        if onnx and self.imgsz != model.imgsz:
+            raise TeelabError(f"{checkpoint_or_model} was exported at {model.imgsz} px; "
+                              f"it cannot run at {self.imgsz}")
         self.device = torch.device(device)
-        # A model handed in (e.g. by the training loop's validation) is folded as a copy.
-        self.model = inference_model(model, self.device, in_place=not given)
+        # A model handed in (e.g. by the training loop's validation) is folded as a copy;
+        # an ONNX graph was folded when it was exported.
+        self.model = model if onnx else inference_model(model, self.device, in_place=not given)
         self.specs: dict[str, TaskSpec] = dict(model.specs)
         self.meta = meta
         self.conf, self.iou, self.max_det = conf, iou, max_det

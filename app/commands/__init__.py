@@ -12,6 +12,7 @@ COMMANDS: dict[str, str] = {
     "bench": "time single-task models against one multi-task model",
     "info": "parameters and GFLOPs of a model, per backbone, neck and head",
     "compose": "build a multi-task checkpoint from single-task ones",
+    "export-model": "write a checkpoint as an ONNX model (all tasks, batch dynamic)",
     "experiment": "re-run the seed paper's comparisons on a dataset",
     "models": "list model versions, or promote one",
     "serve": "start the labelling UI",

@@ -85,8 +85,13 @@ def print_fusion(row) -> None:
     conv = row.conv_gflops_per_s
     print(f"one-task yolov8 n segment (7 classes), {row.gflops:.2f} GFLOPs; a 3x3 conv "
           f"256ch 40x40 runs at {conv:.1f} GFLOP/s")
-    for name, ms in (("unfolded", row.unfolded_ms), ("BN folded", row.folded_ms),
-                     ("folded + channels-last (Predictor)", row.inference_ms)):
+    runs = [("unfolded (torch eager)", row.unfolded_ms), ("BN folded", row.folded_ms),
+            ("folded + channels-last (Predictor)", row.inference_ms)]
+    if row.onnx_ms is None:
+        print("  onnxruntime: not installed (pip install 'teelab[onnx]')")
+    else:
+        runs.append(("onnxruntime (export-model)", row.onnx_ms))
+    for name, ms in runs:
         achieved = row.gflops / ms * 1000
         print(f"  {name:<36}{ms:>8.1f} ms{achieved:>8.1f} GFLOP/s{achieved / conv:>7.0%} of the conv")
     print(f"  fastest runs: folded + channels-last {row.inference_fraction_of_minima:.0%} of the "
