@@ -57,7 +57,13 @@ class GraspTruth:
                     "state": state, "rule": proposal.rule})
 
     def write(self, out: Path, images: list[dict], info: dict) -> int:
-        """Writes ``out/grasp.json``; ``images`` are the parts file's entries (same ``labelled``)."""
+        """Writes ``out/grasp.json``; ``images`` are the parts file's entries (same ``labelled``).
+
+        Nothing is written when no garment has grasp truth (pasted real garments have no parts):
+        an empty truth file would make ``teelab eval`` score grasp points against nothing.
+        """
+        if not self.annotations:
+            return 0
         doc = coco_document([dict(i) for i in images], self.annotations, [], {**info, "task": GRASP_TASK,
                                                                                "kind": "keypoints"})
         doc["categories"] = grasp_categories(self.profile)

@@ -31,6 +31,12 @@ def test_every_image_is_val_and_holds_a_pile_of_two_to_eight(bench):
     assert per_image.min() >= 2 and per_image.max() <= 8
 
 
+def test_real_garments_without_parts_write_no_grasp_truth(bench):
+    # An empty grasp.json made `teelab eval --data PILES` stop with "no image of split val".
+    out, _ = bench
+    assert not (out / "grasp.json").exists()
+
+
 def test_layer_is_occluded_exactly_when_part_of_the_garment_is_hidden(bench):
     _, docs = bench
     names = {c["id"]: c["name"] for c in docs["layer"]["categories"]}
