@@ -52,7 +52,7 @@ def comma_list(text: str) -> list[str]:
 
 def task_heads(text: str) -> dict[str, str]:
     """``layer=yolov8,parts=hyctas`` -> ``{"layer": "yolov8", "parts": "hyctas"}``."""
-    from model.heads import HEAD_VARIANTS
+    from model.net.heads import HEAD_VARIANTS
 
     heads = {}
     for item in comma_list(text):

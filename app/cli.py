@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from app.commands import COMMANDS
-from model.errors import TeelabError
+from common.errors import TeelabError
 from model.threads import prefer_passive_waiting
 
 

@@ -19,7 +19,7 @@ def data_warnings_on_stderr() -> Iterator[None]:
     # pay for the dataset reader (torch, OpenCV) to print its usage.
     from tqdm import tqdm
 
-    from model.data_index import DataWarning
+    from model.data.data_index import DataWarning
 
     shown = warnings.showwarning
 

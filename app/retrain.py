@@ -22,14 +22,14 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timedelta
 
+from common.clock import utcnow
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from labeller import training_runs as runs
 from labeller.promotion import DEFAULT_THRESHOLD
-from labeller.shapes import utcnow
 from labeller.training_runs import RetrainBusy, RunInfo
 from labeller.versions import VersionRecord, active_model_version, promote
 from labeller.workspace import Workspace
-from model.dataset_folder import write_json_atomic
-from model.errors import TeelabError
 
 __all__ = ["RetrainBusy", "RetrainSettings", "RunInfo", "ScheduleState", "cancel_run",
            "load_settings", "promote_version", "request_retrain", "run_status",

@@ -29,6 +29,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
 from labeller import training_runs as runs
 from labeller.promotion import GateDecision, decide
 from labeller.training_set import TrainingSet, build_training_set
@@ -43,8 +45,6 @@ from labeller.versions import (
 )
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths, read_meta
-from model.dataset_folder import read_json, write_json_atomic
-from model.errors import TeelabError
 
 PROGRESS_EVERY_S = 1.0
 PREANNOTATE_CHUNK = 16
@@ -259,7 +259,7 @@ class RetrainJob:
 
     def config(self, train_set: TrainingSet, weights, tasks: list[str], imgsz: int):
         from app.commands.train import config_from_args
-        from model.distributed import pick_device
+        from model.train.distributed import pick_device
 
         config = config_from_args(self.args, train_set.folder, self.folder / "train")
         config.tasks, config.imgsz = tasks, int(imgsz)
@@ -272,7 +272,7 @@ class RetrainJob:
         self.phase("training", epoch=0, epochs=config.epochs, step=0)
         if self.args.nproc > 1:
             return self.train_distributed(config)
-        from model.train import train
+        from model.train.loop import train
 
         writer = ProgressWriter(self.ws, self.run_id, Path(config.out) / "metrics.jsonl")
         result = train(config, on_progress=writer)
@@ -368,7 +368,7 @@ def evaluate_checkpoint(checkpoint: Path, data: Path, tasks: list[str], imgsz: i
     """Mask and box mAP of a checkpoint on the val split of ``data`` (eval's JSON shape)."""
     if not tasks:
         return {}
-    from model.evaluate import evaluate_model
+    from model.eval.evaluate import evaluate_model
     from model.predictor import Predictor
 
     predictor = Predictor(str(checkpoint), device=device, imgsz=imgsz, conf=0.001, iou=0.7)

@@ -12,9 +12,9 @@ from datetime import datetime
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
 from labeller.records import load_shapes
-from labeller.shapes import utcnow
 
 SHAPE_FIELDS = ("task_id", "parent_id", "polygon", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
                 "area", "layer_order", "source", "status", "model_version_id", "score",

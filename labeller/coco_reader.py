@@ -7,10 +7,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import TeelabError
+from common.files import read_json
 from labeller import geometry
 from labeller.schema import Schema, TaskDef
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 # Keys teelab reads itself; any others ride along in ``extra`` and come back on export.
 IMAGE_KEYS = {"id", "file_name", "width", "height", "split", "labelled"}
@@ -141,7 +142,7 @@ def read_task_files(schema: Schema, folder: Path, refused: list[tuple[str, str]]
                                        f"({', '.join(schema.names)})"))
             continue
         try:
-            tasks[path.stem] = _parse(path.stem, dsf.read_json(path), path.name, refused)
+            tasks[path.stem] = _parse(path.stem, read_json(path), path.name, refused)
         except TeelabError as exc:
             refused.append((path.name, str(exc).removeprefix(f"{path}: ")))
     if not tasks and not refused:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from sqlalchemy import select
 
+from common.errors import TeelabError
 from db.models import Image
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
@@ -28,7 +29,6 @@ from labeller.versions import (
 )
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths, read_meta
-from model.errors import TeelabError
 from static import STATIC_DIR
 
 DEMO_PHOTOS = STATIC_DIR / "demo" / "images"

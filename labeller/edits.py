@@ -13,14 +13,15 @@ from dataclasses import dataclass
 
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
 from labeller import audit, geometry
 from labeller.locks import StaleEditError, claim
 from labeller.records import HUMAN_STATUSES, load_shapes
-from labeller.shapes import new_label, new_shape, set_polygon, utcnow
+from labeller.shapes import new_label, new_shape, set_polygon
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 
 @dataclass(frozen=True)

@@ -22,14 +22,15 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import selectinload
 from tqdm import tqdm
 
+from common.clock import utcnow
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
 from labeller.coco_reader import task_order
 from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 BATCH = 500
 
@@ -255,7 +256,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
         report.images += 1
     if fmt == "coco":
         for spec in ws.schema.tasks:
-            dsf.write_json_atomic(dsf.task_file(out, spec.name), dsf.coco_document(
+            write_json_atomic(dsf.task_file(out, spec.name), dsf.coco_document(
                 coco_images[spec.name], coco_anns[spec.name], spec.classes,
                 info={"description": f"teelab export, task {spec.name}",
                       "date_created": utcnow().isoformat(timespec="seconds")}))
@@ -269,7 +270,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
             root = final / task if final is not None else None
             (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed, root),
                                               encoding="utf-8")
-    dsf.write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
+    write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
 
 
 def _copy(src: Path, dst: Path, link: bool = False) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 WORK_SIDE = 512  # GrabCut is iterative per pixel; a bounded working size keeps it interactive
 

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import TeelabError
 from labeller import grasp_geometry as geo
-from model.errors import TeelabError
 
 PROFILE_FILE = Path(__file__).resolve().parents[1] / "static" / "schema" / "grasp-tshirt.json"
 WORKSPACE_PROFILE = "grasp-profile.json"

@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from common.errors import TeelabError
+from common.files import read_json
 from labeller.grasp import GraspProfile, Proposal, garments_from_predictions, load_profile, propose
-from model import dataset_folder as df
-from model.errors import TeelabError
+from model.data import dataset_folder as df
 
 PCK_SHARE = 0.05
 MODES = {"with_fallback": True, "parts_only": False}
@@ -127,14 +128,14 @@ def evaluate_grasp(data: Path, predictions: Path, split: str | None = "val",
                    profile: GraspProfile | None = None) -> dict:
     """PCK and the wrong and occluded shares per action, for the images both folders list."""
     data, predictions = Path(data), Path(predictions)
-    grasp_doc = df.read_json(df.task_file(data, df.GRASP_TASK))
+    grasp_doc = read_json(df.task_file(data, df.GRASP_TASK))
     profile = profile or load_profile()
     actions = {c["id"]: c["name"] for c in grasp_doc.get("categories", [])}
     unknown = sorted(set(actions.values()) - set(profile.names))
     if unknown:
         raise TeelabError(f"{data}/grasp.json: actions {', '.join(unknown)} are not in the grasp profile")
-    gt_state, gt_layer = (df.read_json(df.task_file(data, t)) for t in ("state", "layer"))
-    pred = {t: df.read_json(df.task_file(predictions, t)) for t in ("state", "layer", "parts")
+    gt_state, gt_layer = (read_json(df.task_file(data, t)) for t in ("state", "layer"))
+    pred = {t: read_json(df.task_file(predictions, t)) for t in ("state", "layer", "parts")
             if df.task_file(predictions, t).is_file()}
     if "state" not in pred:
         raise TeelabError(f"{predictions}: no state.json to build grasp proposals from")

@@ -20,6 +20,8 @@ from pathlib import Path
 from sqlalchemy import select
 from tqdm import tqdm
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image, ImageTask
 from labeller import geometry, media, yolo, yolo_attach
 from labeller.coco_reader import (
@@ -30,11 +32,10 @@ from labeller.coco_reader import (
     shapes_for_image,
 )
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 Builder = Callable[[int, int], ImageLabels]
 

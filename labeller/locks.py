@@ -14,10 +14,10 @@ from datetime import datetime, timedelta
 from sqlalchemy import case, or_, update
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 LOCK_TTL_S = 600
 

@@ -12,8 +12,9 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from common.files import write_json_atomic
 from labeller.grabcut import box_to_mask, mask_polygon
-from model import dataset_folder as df
+from model.data import dataset_folder as df
 
 MARGIN = 0.04  # the photos are framed on the shirt; a 4 % border is background
 
@@ -38,8 +39,8 @@ def build_photo_dataset(photos: list[Path], out: Path, state: str = "flat") -> i
                    "area": float(mask.sum()), "bbox": box, "iscrowd": 0}
         states.append({**garment, "category_id": state_classes.index(state) + 1})
         layers.append({**garment, "category_id": 1})
-    df.write_json_atomic(df.task_file(out, "state"), df.coco_document(images, states, state_classes))
-    df.write_json_atomic(df.task_file(out, "layer"),
+    write_json_atomic(df.task_file(out, "state"), df.coco_document(images, states, state_classes))
+    write_json_atomic(df.task_file(out, "layer"),
                          df.coco_document(images, layers, ["top", "occluded"]))
     return len(images)
 

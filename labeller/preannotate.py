@@ -24,6 +24,8 @@ import numpy as np
 from sqlalchemy import or_, select, update
 from tqdm import tqdm
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image, ModelVersion
 from labeller import audit, geometry
 from labeller.coco_reader import read_task_files, shapes_for_image, task_order
@@ -32,12 +34,11 @@ from labeller.locks import free_for
 from labeller.media import BadImage, content_hash, read_bgr, read_image_file
 from labeller.records import load_shapes
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.versions import get_model_version, register_model_version
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 DUPLICATE_IOU = 0.5
 # A layer prediction further than this from every garment proposal is dropped.

@@ -21,11 +21,11 @@ from collections.abc import Collection, Mapping
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image
 from labeller.locks import LOCK_TTL_S, try_lock
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 MODES = ("label", "review-errors", "occluded-piles", "random")
 # Candidates read per query; a few may be taken by others between the read and the lock.

@@ -9,9 +9,9 @@ from datetime import datetime
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
+from common.errors import TeelabError
 from db.models import Image, ModelVersion, Shape
 from labeller.workspace import Catalog, Workspace
-from model.errors import TeelabError
 
 HUMAN_STATUSES = ("accepted", "edited")
 

@@ -13,8 +13,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.tasks import TaskSpec
 
 PROFILES = Path(__file__).resolve().parents[1] / "static" / "schema"
 WORKSPACE_SCHEMA = "schema.json"

@@ -2,15 +2,9 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
-
+from common.clock import utcnow
 from db.models import Image, Label, Shape
 from labeller import geometry
-
-
-def utcnow() -> datetime:
-    """Naive UTC, the one time format the store keeps."""
-    return datetime.now(UTC).replace(tzinfo=None)
 
 
 def set_polygon(shape: Shape, rings: geometry.Rings, image: Image) -> None:

@@ -23,12 +23,13 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import TeelabError
+from common.files import read_json
 from labeller import edits, geometry
 from labeller.records import ImageRecord, ShapeRecord, load_image
 from labeller.schema import TaskDef
 from labeller.workspace import Workspace
-from model import dataset_folder as df
-from model.errors import TeelabError
+from model.data import dataset_folder as df
 
 ACCEPT_IOU = 0.85
 MEET_IOU = 0.3
@@ -54,7 +55,7 @@ def read_truth(folder: Path, ws: Workspace) -> dict[str, Truth]:
     """File name -> :class:`Truth` of every image in a dataset folder, for ``ws``'s schema."""
     folder = Path(folder)
     present = df.check_dataset_folder(folder)
-    docs = {t.name: df.read_json(df.task_file(folder, t.name)) for t in ws.schema.tasks if t.name in present}
+    docs = {t.name: read_json(df.task_file(folder, t.name)) for t in ws.schema.tasks if t.name in present}
     truths: dict[str, Truth] = {}
     for task in ws.schema.tasks:
         if not task.owns_shapes or task.name not in docs:

@@ -23,10 +23,10 @@ from pathlib import Path
 from sqlalchemy import func, select, text
 from sqlalchemy.exc import OperationalError
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image, ModelVersion, TrainingRun
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 OPEN = ("queued", "running")
 # A queued row whose launcher never gave it a process is stale after this long.

@@ -6,7 +6,7 @@ says ``"labelled": false`` where that task is not, so training leaves the task o
 that image's loss and evaluation skips it.
 
 Splits are frozen: an image that goes into a training set without a split gets the
-hash rule's split (``model.dataset_folder.default_split`` of its original file name)
+hash rule's split (``model.data.dataset_folder.default_split`` of its original file name)
 stored in its row, and keeps it from then on. So a validation image never moves to
 train, and every run compares its candidate on the same validation images as before,
 plus the newly reviewed ones.
@@ -21,11 +21,12 @@ from pathlib import Path
 
 from sqlalchemy import select, update
 
+from common.errors import TeelabError
+from common.files import read_json
 from db.models import Image, ImageTask
 from labeller.exporter import export_store
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 
 @dataclass
@@ -92,10 +93,10 @@ def build_training_set(ws: Workspace, tasks: Sequence[str] | None = None,
     result.images = report.images
     result.annotations.update({t: n for t, n in report.annotations.items() if t in tasks})
     for task in tasks:
-        for entry in dsf.read_json(dsf.task_file(folder, task))["images"]:
+        for entry in read_json(dsf.task_file(folder, task))["images"]:
             if dsf.is_labelled(entry):
                 result.labelled[task] += 1
-    for entry in dsf.read_json(dsf.task_file(folder, tasks[0]))["images"]:
+    for entry in read_json(dsf.task_file(folder, tasks[0]))["images"]:
         result.splits[dsf.image_split(entry)] += 1
     return result
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from sqlalchemy import select, update
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import ModelVersion
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 STATUSES = ("training", "candidate", "active", "rejected")
 

@@ -19,11 +19,11 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session
 
+from common.errors import TeelabError
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
 from db.models import Image, Task, TaskClass
 from labeller.schema import Schema, load_schema
-from model.errors import TeelabError
 
 DB_FILE = "teelab.db"
 CONFIG_FILE = "workspace.json"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import yaml
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 SPLIT_KEYS = ("train", "val", "test")
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}

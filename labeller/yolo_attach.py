@@ -19,13 +19,14 @@ from __future__ import annotations
 
 from sqlalchemy import update
 
+from common.clock import utcnow
 from db.models import Image, ImageTask
 from labeller import audit, geometry
 from labeller.coco_reader import ImageLabels, PendingShape
 from labeller.locks import free_for
 from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records
 from labeller.schema import TaskDef
-from labeller.shapes import new_label, new_shape, utcnow
+from labeller.shapes import new_label, new_shape
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 

@@ -17,12 +17,12 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from model.backbone import build_backbone
-from model.build import build_branch
-from model.dataset_folder import read_json, write_json_atomic
-from model.errors import TeelabError
-from model.multitask import MultiTaskModel
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.net.backbone import build_backbone
+from model.net.build import build_branch
+from model.net.multitask import MultiTaskModel
+from model.net.tasks import TaskSpec
 
 FORMAT = "teelab-checkpoint/1"
 _LISTED = 5  # how many mismatching names an error spells out

@@ -8,10 +8,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.build import build_branch
-from model.errors import TeelabError
-from model.multitask import MultiTaskModel, TaskBranch
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.build import build_branch
+from model.net.multitask import MultiTaskModel, TaskBranch
+from model.net.tasks import TaskSpec
 
 Source = str | Path | MultiTaskModel
 

@@ -41,7 +41,7 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float,
     already kept box is above ``iou_threshold``. Returns the kept indices (best first).
     Costs O(N) memory and one vectorised step per kept box, in NumPy: at a thousand
     candidates a step is a few microseconds there, against tens for torch's per-op cost.
-    IoU is :func:`model.box_ops.bbox_iou`'s, in the same float32 order of operations.
+    IoU is :func:`model.net.box_ops.bbox_iou`'s, in the same float32 order of operations.
     """
     order = scores.argsort(descending=True)
     eps = np.float32(1e-7)

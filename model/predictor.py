@@ -10,13 +10,13 @@ import torch
 from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
-from model.box_ops import pairwise_iou
-from model.errors import TeelabError
-from model.fuse import inference_input, inference_model
-from model.letterbox import boxes_to_original, letterbox, points_to_original
+from common.errors import TeelabError
+from model.data.letterbox import boxes_to_original, letterbox, points_to_original
 from model.mask_crops import MaskCrop, largest_outline
+from model.net.box_ops import pairwise_iou
+from model.net.fuse import inference_input, inference_model
+from model.net.tasks import TaskSpec
 from model.postprocess import Detections, box_mask_crops, decode_mask_crops, select_detections
-from model.tasks import TaskSpec
 
 
 class Instance:

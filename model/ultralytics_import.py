@@ -38,13 +38,13 @@ from pathlib import Path
 
 import torch
 
-from model.backbone import BACKBONE_LAYERS
-from model.build import build_model
-from model.errors import TeelabError
-from model.heads import EXTRA_HEAD_KEY, HEAD_KEYS
-from model.multitask import MultiTaskModel
-from model.neck import NECK_LAYERS
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.backbone import BACKBONE_LAYERS
+from model.net.build import build_model
+from model.net.heads import EXTRA_HEAD_KEY, HEAD_KEYS
+from model.net.multitask import MultiTaskModel
+from model.net.neck import NECK_LAYERS
+from model.net.tasks import TaskSpec
 
 _STORAGE_DTYPES = {
     "DoubleStorage": torch.float64, "FloatStorage": torch.float32,

@@ -7,7 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from model import dataset_folder as df
+from common.files import write_json_atomic
+from model.data import dataset_folder as df
 
 STATE = ["flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"]
 LAYER = ["top", "occluded"]
@@ -85,6 +86,6 @@ def make_dataset(root: Path, n: int = 4, size: tuple[int, int] = (120, 160), gar
             task_images[index]["labelled"] = False
         skip = {img["id"] for img in task_images if img.get("labelled") is False}
         doc = df.coco_document(task_images, [a for a in anns if a["image_id"] not in skip], classes)
-        df.write_json_atomic(df.task_file(root, task), doc)
+        write_json_atomic(df.task_file(root, task), doc)
         written[task] = doc
     return written

@@ -15,8 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.files import write_json_atomic
 from labeller import geometry
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 
 STATE = ["flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"]
 LAYER = ["top", "occluded"]
@@ -121,6 +122,6 @@ def make_dataset(out: Path, n: int = 12, seed: int = 0, width: int = 320,
                 entry["labelled"] = False
             doc.images[task].append(entry)
     for task, classes in (("state", STATE), ("layer", LAYER), ("parts", PARTS)):
-        dsf.write_json_atomic(dsf.task_file(out, task),
+        write_json_atomic(dsf.task_file(out, task),
                               dsf.coco_document(doc.images[task], doc.anns[task], classes))
     return out

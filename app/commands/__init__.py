@@ -1,6 +1,6 @@
 """One module per ``teelab`` sub-command: ``add_arguments(parser)`` and ``run(args) -> int``."""
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 COMMANDS: dict[str, str] = {
     "synth": "write a synthetic dataset folder of t-shirt scenes",

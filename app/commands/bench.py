@@ -5,7 +5,7 @@ import json
 
 from app.argtypes import comma_list, image_size, positive_int
 from app.commands.info import resolve_tasks
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,7 +40,7 @@ def check_device(name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.bench import machine_description, run_bench, run_fusion_bench
+    from model.eval.bench import machine_description, run_bench, run_fusion_bench
 
     specs = resolve_tasks(args.tasks)
     if len(specs) < 2:

@@ -25,9 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model import dataset_folder as df
-    from model.data_index import DataWarning
-    from model.evaluate import evaluate_folders
+    from model.data import dataset_folder as df
+    from model.data.data_index import DataWarning
+    from model.eval.evaluate import evaluate_folders
 
     grasp = df.task_file(args.data, df.GRASP_TASK).is_file()
     with warnings.catch_warnings(record=True) as caught, tempfile.TemporaryDirectory() as tmp:
@@ -56,7 +56,7 @@ def _evaluate_weights(args: argparse.Namespace, out: Path | None = None) -> dict
     counts 100 detections per image. ``teelab predict`` uses the same settings.
     """
     from app.commands.predict import predictor_from_args
-    from model.evaluate import evaluate_model
+    from model.eval.evaluate import evaluate_model
 
     predictor = predictor_from_args(args)
     return evaluate_model(predictor.predict, list(predictor.specs.values()), args.data,

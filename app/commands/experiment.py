@@ -6,7 +6,7 @@ from pathlib import Path
 
 from app.argtypes import comma_list, image_size, non_negative_int, positive_int
 from app.console import data_warnings_on_stderr
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.experiment import ExperimentConfig, run_paper
+    from model.train.experiment import ExperimentConfig, run_paper
 
     if args.out.is_dir() and any(args.out.iterdir()) and not args.force:
         raise TeelabError(f"{args.out}: folder is not empty (use --force to write into it)")

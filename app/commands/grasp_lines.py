@@ -17,9 +17,9 @@ import cv2
 from tqdm import tqdm
 
 from app.commands.predict import predictor_from_args
+from common.errors import TeelabError
 from labeller.grasp import garments_from_predictions, load_profile, propose
-from model.data_index import warn_skipped
-from model.errors import TeelabError
+from model.data.data_index import warn_skipped
 
 GRASP_TASKS = ("state", "layer", "parts")
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from app.commands.workspace_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 if TYPE_CHECKING:
     from labeller.importer import ImportReport

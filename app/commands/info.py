@@ -4,8 +4,8 @@ import argparse
 import json
 
 from app.argtypes import comma_list, image_size
-from model.errors import TeelabError
-from model.tasks import TaskSpec, parse_task_token
+from common.errors import TeelabError
+from model.net.tasks import TaskSpec, parse_task_token
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,8 +36,8 @@ def resolve_tasks(tokens: list[str]) -> list[TaskSpec]:
 
 def run(args: argparse.Namespace) -> int:
     specs = resolve_tasks(args.tasks)  # before importing torch: a typo fails fast
-    from model.build import build_model
-    from model.flops import count_model
+    from model.eval.flops import count_model
+    from model.net.build import build_model
 
     model = build_model(specs, args.scale, args.head)
     cost = count_model(model, args.imgsz)

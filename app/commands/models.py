@@ -13,7 +13,7 @@ import json
 
 from app.argtypes import non_negative_int, positive_int
 from app.commands.workspace_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 ACTIONS = ("list", "promote", "preannotate", "runs", "schedule")
 
@@ -69,7 +69,7 @@ def _print_versions(rows: list[dict]) -> None:
 
 def _preannotate(ws, name: str, device: str | None) -> dict:
     from labeller.preannotate import PreannotateReport, images_to_preannotate, preannotate
-    from model.distributed import pick_device
+    from model.train.distributed import pick_device
 
     todo = images_to_preannotate(ws)
     if not todo:  # nothing to do: do not load the model at all

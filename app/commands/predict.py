@@ -13,8 +13,8 @@ from pathlib import Path
 
 from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
 from app.console import data_warnings_on_stderr
-from model import dataset_folder as df
-from model.errors import TeelabError
+from common.errors import TeelabError
+from model.data import dataset_folder as df
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -88,8 +88,8 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     from tqdm import tqdm
 
-    from model.data_index import warn_skipped
-    from model.evaluate import PredictionCollector, write_documents
+    from model.data.data_index import warn_skipped
+    from model.eval.evaluate import PredictionCollector, write_documents
     predictor = predictor_from_args(args)
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]
     collector = PredictionCollector(specs, {

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from app.argtypes import port
 from app.commands.workspace_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def add_token_arguments(p: argparse.ArgumentParser) -> None:

@@ -13,7 +13,7 @@ from app.argtypes import (
     positive_int,
     unit_fraction,
 )
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 SCENES = ("single", "gaps", "touching", "same-color", "pile", "side-view")
 

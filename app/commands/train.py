@@ -8,7 +8,7 @@ from pathlib import Path
 from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def _positive_float(text: str) -> float:
@@ -71,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, data: Path, out: Path):
-    from model.train import TrainConfig
+    from model.train.loop import TrainConfig
 
     return TrainConfig(
         data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         raise TeelabError(f"{args.weights}: no such checkpoint (NAME.safetensors + NAME.json)")
     if args.resume and args.out is None:
         raise TeelabError("--resume needs --out RUN, the run to continue")
-    from model.train import train
+    from model.train.loop import train
 
     out = args.out or default_run_folder(Path("runs"))
     epoch_data = None

@@ -8,9 +8,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app.ui.imaging import pick, render_id_map
+from common.errors import TeelabError
 from labeller import edits
 from labeller.grabcut import box_to_mask, mask_polygon
-from model.errors import TeelabError
 
 if TYPE_CHECKING:
     from app.ui.session import AnnotatorSession

@@ -9,9 +9,9 @@ import viser
 
 from app.ui.text import as_text
 from app.ui.views import ImageView
+from common.errors import TeelabError
 from labeller import locks, queue
 from labeller.queue import MODES
-from model.errors import TeelabError
 
 if TYPE_CHECKING:
     from app.ui.session import AnnotatorSession

@@ -25,10 +25,10 @@ from app.ui.model_panel import (
 from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
+from common.errors import TeelabError
 from labeller import exporter, locks, queue, versions
 from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
 LOCK_RENEW_S = 120.0

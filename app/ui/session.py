@@ -31,9 +31,9 @@ from app.ui.model_panel import ModelPanel
 from app.ui.queue import QueuePanel, QueueWalker
 from app.ui.text import as_text
 from app.ui.views import ALL_TASKS, ImageView, ShapeView
+from common.errors import TeelabError
 from labeller import edits, locks
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 TRACE = bool(os.environ.get("TEELAB_UI_TRACE"))  # print each action's server time
 EDGE_REACH_PX = 12.0  # screen-ish distance within which a shift+click adds a vertex

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from common.files import write_json_atomic
 from labeller.grasp import Garment, GraspProfile, Part, load_profile, propose
 from labeller.synthetic.labels import MAP_CLASS
 from labeller.synthetic.polygons import smooth_mask
-from model.dataset_folder import GRASP_TASK, coco_document, task_file, write_json_atomic
+from model.data.dataset_folder import GRASP_TASK, coco_document, task_file
 
 
 def grasp_categories(profile: GraspProfile) -> list[dict]:

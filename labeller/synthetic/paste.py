@@ -17,10 +17,11 @@ import cv2
 import numpy as np
 from pycocotools import mask as coco_mask
 
+from common.errors import TeelabError
+from common.files import read_json
 from labeller.synthetic.labels import MAP_BOTTOM, MAP_COLLAR, MAP_SLEEVE_L, MAP_SLEEVE_R, MAP_TOP
 from labeller.synthetic.sprite import Sprite, rotation_about
-from model.dataset_folder import check_dataset_folder, read_json, safe_image_path, task_file
-from model.errors import TeelabError
+from model.data.dataset_folder import check_dataset_folder, safe_image_path, task_file
 
 MAX_CUTOUTS = 400
 MIN_AREA = 400

@@ -9,8 +9,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from model.dataset_folder import read_json, safe_image_path, task_file
-from model.errors import TeelabError
+from common.errors import TeelabError
+from common.files import read_json
+from model.data.dataset_folder import safe_image_path, task_file
 
 STATE_COLOURS = {"flat": (80, 200, 80), "strip": (230, 160, 40), "fold-2": (40, 200, 230),
                  "fold-4": (200, 80, 220), "fold-s": (60, 120, 250), "stack": (240, 240, 60),

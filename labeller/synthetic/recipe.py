@@ -25,6 +25,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from common.errors import TeelabError
 from labeller.synthetic.paste import PastePool
 from labeller.synthetic.scene import DEFAULT_PILE, PileStyle, ShirtMaker, render_scene
 from labeller.synthetic.sprite import GarmentMaker
@@ -37,7 +38,6 @@ from labeller.synthetic.writer import (
     prepare_out,
     scene_rng,
 )
-from model.errors import TeelabError
 
 PART_KEYS = {"n", "scenes", "paste_from", "textures_from", "pile_garments", "pile_keep", "camera"}
 

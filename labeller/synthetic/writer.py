@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from labeller.synthetic.grasp_truth import GraspTruth
 from labeller.synthetic.labels import (
     CONVENTIONS,
@@ -28,8 +30,7 @@ from labeller.synthetic.labels import (
 from labeller.synthetic.polygons import crop_box, mask_box, mask_polygons, smooth_mask
 from labeller.synthetic.scene import DEFAULT_PILE, PileStyle, Scene, render_scene
 from labeller.synthetic.sprite import GarmentMaker
-from model.dataset_folder import IMAGES_DIR, coco_document, task_file, write_json_atomic
-from model.errors import TeelabError
+from model.data.dataset_folder import IMAGES_DIR, coco_document, task_file
 
 JPEG_QUALITY = 90
 

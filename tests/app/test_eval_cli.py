@@ -3,7 +3,7 @@ import json
 import pytest
 
 from app.cli import main
-from model import dataset_folder as df
+from common.files import write_json_atomic
 from tests.conftest import run_teelab
 from tests.dataset_factory import make_dataset
 from tests.model.test_evaluate import as_predictions, direct_cocoeval
@@ -17,7 +17,7 @@ def folders(tmp_path_factory):
     preds = {}
     for task, doc in docs.items():
         preds[task] = as_predictions(doc, shift=lambda i: (3.0 * (i % 4), 1.0), score=lambda i: 0.9 - 0.05 * i)
-        df.write_json_atomic(pred / f"{task}.json", preds[task])
+        write_json_atomic(pred / f"{task}.json", preds[task])
     return gt, pred, docs, preds
 
 

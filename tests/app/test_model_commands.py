@@ -72,9 +72,9 @@ def test_bad_input_is_one_clear_line(capsys, args, message):
 def test_compose_writes_a_checkpoint_of_all_tasks(capsys, tmp_path):
     import torch
 
-    from model.build import build_single_task
     from model.checkpoint import load_checkpoint, save_checkpoint
-    from model.tasks import TaskSpec
+    from model.net.build import build_single_task
+    from model.net.tasks import TaskSpec
 
     torch.manual_seed(0)
     a = build_single_task(TaskSpec("state", "segment", ("x", "y")), "n", "yolov8")

@@ -7,10 +7,11 @@ import json
 import pytest
 import torch
 
-from model import dataset_folder as df
-from model.evaluate import evaluate_model
+from common.files import read_json
+from model.data import dataset_folder as df
+from model.eval.evaluate import evaluate_model
 from model.predictor import Predictor
-from model.train import TrainConfig, train
+from model.train.loop import TrainConfig, train
 from tests.app.test_model_commands import teelab_here
 from tests.dataset_factory import make_dataset
 
@@ -35,7 +36,7 @@ def test_predictions_score_as_eval_weights_does(trained, tmp_path, capsys):
     assert code == 0, err
     summary = json.loads(out)
     assert summary["images"] == 6 and set(summary["instances"]) == {"state", "layer", "parts"}
-    doc = df.read_json(pred / "state.json")
+    doc = read_json(pred / "state.json")
     assert sorted(img["file_name"] for img in doc["images"]) == [f"img_{i:03d}.png" for i in range(6)]
     assert doc["annotations"] and all("score" in ann for ann in doc["annotations"])
     assert doc["info"]["conf"] == 0.001 and doc["info"]["fps"] > 0
@@ -52,7 +53,7 @@ def test_predictions_score_as_eval_weights_does(trained, tmp_path, capsys):
     scored = tmp_path / "scored"
     evaluate_model(predictor.predict, list(predictor.specs.values()), data, split="all", out=scored)
     for task in ("state", "layer", "parts"):
-        assert by_file(df.read_json(pred / f"{task}.json")) == by_file(df.read_json(scored / f"{task}.json"))
+        assert by_file(read_json(pred / f"{task}.json")) == by_file(read_json(scored / f"{task}.json"))
 
 
 def by_file(doc: dict) -> dict[str, list]:
@@ -80,7 +81,7 @@ def test_predict_reads_a_dataset_folder_and_subfolders(trained, tmp_path, capsys
     assert code == 0, err
     assert json.loads(out)["images"] == 1
     assert "teelab: warning:" in err and "broken.jpg" in err
-    names = [img["file_name"] for img in df.read_json(tmp_path / "p2" / "state.json")["images"]]
+    names = [img["file_name"] for img in read_json(tmp_path / "p2" / "state.json")["images"]]
     assert names == ["day1/a.png"]
 
 

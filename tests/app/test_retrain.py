@@ -23,7 +23,7 @@ from labeller.records import load_image
 from labeller.versions import active_model_version, get_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import load_checkpoint
-from model.evaluate import evaluate_model
+from model.eval.evaluate import evaluate_model
 from model.predictor import Predictor
 from tests.conftest import run_teelab
 from tests.retrain_workspace import build_retrain_workspace

@@ -8,14 +8,14 @@ import pytest
 
 from app import retrain
 from app.cli import main
+from common.errors import TeelabError
 from labeller import training_runs as runs
 from labeller.importer import import_source
 from labeller.versions import register_model_version
 from labeller.workspace import Workspace
-from model.build import build_model
 from model.checkpoint import save_checkpoint
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from model.net.build import build_model
+from model.net.tasks import TaskSpec
 from tests.store_datasets import make_dataset
 
 

@@ -22,7 +22,7 @@ CHILD = (
     "runpy.run_module('app.cli', run_name='__main__', alter_sys=True)\n"
 )
 # What a command that never runs the network must not pay for.
-NETWORK = ("torch", "model.multitask", "model.predictor", "model.checkpoint", "model.build")
+NETWORK = ("torch", "model.net.multitask", "model.predictor", "model.checkpoint", "model.net.build")
 
 
 def imported(tmp_path, *args: str) -> tuple[subprocess.CompletedProcess, set[str]]:

@@ -15,8 +15,8 @@ from app.ui.queue import progress_markdown
 from app.ui.server import check_bind
 from app.ui.store_views import pile_top_first
 from app.ui.views import ImageView, LabelView, ShapeView
+from common.errors import TeelabError
 from labeller.records import LabelRecord, ShapeRecord
-from model.errors import TeelabError
 
 
 def test_no_hotkey_moves_the_camera_and_help_lists_every_action():

@@ -16,8 +16,8 @@ LIMIT_MB = 6 * 1024
 
 PROBE = """
 import resource, sys, torch
-from model.build import build_model
-from model.tasks import TaskSpec
+from model.net.build import build_model
+from model.net.tasks import TaskSpec
 mode, count = sys.argv[1], int(sys.argv[2])
 specs = [TaskSpec(f"task{i}", "segment", tuple("abcdefg")) for i in range(count)]
 model = build_model(specs, "n", "hyctas")

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from app.commands.info import resolve_tasks
-from model.bench import run_bench
+from model.eval.bench import run_bench
 
 
 @pytest.mark.slow

@@ -1,7 +1,7 @@
 """Training steps per second on a busy and on an idle CPU: teelab's default thread policy
 against ``--threads 1`` (run with TEELAB_BENCH=1).
 
-Each load condition trains in its own child process through ``model.train.train`` (3
+Each load condition trains in its own child process through ``model.train.loop.train`` (3
 tasks, n, 128 px, batch 8, no workers), started as ``teelab`` starts (OpenMP threads
 waiting passively). Its steps take turns: one with the policy's thread count, picked once
 at the start as ``train`` picks it, the next with one thread, so that a change in the
@@ -29,7 +29,7 @@ import json, sys, time
 from model.threads import pick_threads, prefer_passive_waiting
 prefer_passive_waiting()
 import torch
-from model.train import TrainConfig, train
+from model.train.loop.loop import TrainConfig, train
 policy = pick_threads()
 modes, ticks = [], [time.perf_counter()]
 def after_step(progress):

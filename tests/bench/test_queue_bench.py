@@ -22,9 +22,9 @@ from datetime import timedelta
 
 from sqlalchemy import insert
 
+from common.clock import utcnow
 from db.models import Image, Label, Shape
 from labeller.queue import MODES, next_image
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
 from tests.store_support import db_url  # noqa: F401
 

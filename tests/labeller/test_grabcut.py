@@ -2,8 +2,8 @@ import cv2
 import numpy as np
 import pytest
 
+from common.errors import TeelabError
 from labeller.grabcut import box_to_mask, mask_polygon
-from model.errors import TeelabError
 
 
 def _shirt_on_wood(rng):

@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
+from common.errors import TeelabError
 from labeller import grasp
 from labeller.grasp import Garment, Part, load_profile, propose
-from model.errors import TeelabError
 
 SIZE = 320
 PROFILE = load_profile()

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
 from labeller.grasp import load_profile
 from labeller.grasp_eval import _mask, evaluate_grasp, format_grasp
-from model import dataset_folder as df
-from model.errors import TeelabError
+from model.data import dataset_folder as df
 from tests.conftest import run_teelab
 
 
@@ -23,7 +24,7 @@ def synth(tmp_path_factory):
 
 
 def load(folder, task):
-    return df.read_json(df.task_file(folder, task))
+    return read_json(df.task_file(folder, task))
 
 
 def test_grasp_json_is_coco_keypoints_on_visible_qualifying_garments(synth):
@@ -73,7 +74,7 @@ def as_predictions(doc: dict, shift: int = 0) -> dict:
 def write_predictions(out, folder, shift):
     folder.mkdir()
     for task in ("state", "layer", "parts"):
-        df.write_json_atomic(df.task_file(folder, task), as_predictions(load(out, task), shift))
+        write_json_atomic(df.task_file(folder, task), as_predictions(load(out, task), shift))
 
 
 @pytest.mark.slow
@@ -110,7 +111,7 @@ def test_a_predictions_folder_without_state_is_one_error(synth, tmp_path):
 def test_eval_of_layer_alone_skips_grasp(synth, tmp_path):
     out, _ = synth
     (tmp_path / "layer-only").mkdir()
-    df.write_json_atomic(df.task_file(tmp_path / "layer-only", "layer"), as_predictions(load(out, "layer")))
+    write_json_atomic(df.task_file(tmp_path / "layer-only", "layer"), as_predictions(load(out, "layer")))
     done = run_teelab("eval", "--data", out, "--predictions", tmp_path / "layer-only", "--split", "all", "--json")
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from common.errors import TeelabError
 from labeller.synthetic.recipe import FreshScenes, load_recipe, write_mix
-from model.dataset_folder import image_split
-from model.errors import TeelabError
+from model.data.dataset_folder import image_split
 from tests.conftest import REPO, run_teelab
 
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from sqlalchemy import inspect, select
 
+from common.files import write_json_atomic
 from labeller import media
 from labeller.importer import import_source
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.conftest import run_teelab
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url  # noqa: F401
@@ -68,7 +69,7 @@ def bad_dataset(folder):
         _ann(3, 4, 1, [[5, 5, 30, 5]]),     # a polygon of 2 points
         _ann(4, 5, 42, SQUARE),             # an unknown category_id
     ], ["flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"])
-    dsf.write_json_atomic(folder / "state.json", state)
+    write_json_atomic(folder / "state.json", state)
     (folder / "layer.json").write_text('{"images": [ {"id": 1,, ]')  # malformed JSON
     return folder
 
@@ -163,7 +164,7 @@ def test_file_names_that_reach_outside_the_dataset_are_refused(tmp_path, name, d
     folder = tmp_path / "ds"
     (folder / "images").mkdir(parents=True)
     _image(tmp_path / "outside.png", 2)
-    dsf.write_json_atomic(folder / "state.json", dsf.coco_document(
+    write_json_atomic(folder / "state.json", dsf.coco_document(
         [{"id": 1, "file_name": name, "width": W, "height": H}], [], ["flat"]))
     with Workspace.create(tmp_path / "ws", db_url) as ws:
         report = import_source(ws, folder)
@@ -178,10 +179,10 @@ def test_polygons_outside_the_image_and_layer_without_garment_refuse_the_image(t
         _image(folder / "images" / name, hash(name) % 100)
     images = [_entry(1, "out.png"), _entry(2, "orphan.png"), _entry(3, "ok.png")]
     classes = ["flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"]
-    dsf.write_json_atomic(folder / "state.json", dsf.coco_document(images, [
+    write_json_atomic(folder / "state.json", dsf.coco_document(images, [
         _ann(1, 1, 1, [[5, 5, 300, 5, 300, 30]]), _ann(2, 2, 1, SQUARE), _ann(3, 3, 1, SQUARE)],
         classes))
-    dsf.write_json_atomic(folder / "layer.json", dsf.coco_document(images, [
+    write_json_atomic(folder / "layer.json", dsf.coco_document(images, [
         _ann(9, 2, 1, SQUARE), _ann(3, 3, 1, SQUARE)], ["top", "occluded"]))
     with Workspace.create(tmp_path / "ws", db_url) as ws:
         report = import_source(ws, folder)

@@ -4,12 +4,13 @@ import json
 
 from sqlalchemy import select
 
+from common.files import write_json_atomic
 from db.models import Image
 from labeller import edits
 from labeller.consistency import check_store
 from labeller.importer import import_source
 from labeller.records import load_image
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -33,7 +34,7 @@ def _layer_shifted(src, image_id: int, dx: float) -> None:
                and a["category_id"] == 1)
     ann["segmentation"] = [[v + dx if i % 2 == 0 else v for i, v in enumerate(r)]
                            for r in ann["segmentation"]]
-    dsf.write_json_atomic(dsf.task_file(src, "layer"), doc)
+    write_json_atomic(dsf.task_file(src, "layer"), doc)
     return ann["id"]
 
 

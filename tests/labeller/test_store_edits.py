@@ -6,13 +6,13 @@ from datetime import timedelta
 import pytest
 from sqlalchemy import select, update
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import AuditEntry, Image
 from labeller import edits
 from labeller.importer import import_source
 from labeller.locks import ImageHeldError, StaleEditError, lock_image, release_image
 from labeller.records import load_image
-from labeller.shapes import utcnow
-from model.errors import TeelabError
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
+from common.errors import TeelabError
 from labeller import edits, geometry, import_predictions
 from labeller.exporter import export_store, unique_names
 from labeller.importer import import_source
 from labeller.records import load_image
 from labeller.workspace import Workspace
 from labeller.yolo import read_data_yaml, split_folders
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests.conftest import run_teelab
 from tests.labeller.test_store_preannotate import predictions_folder
 from tests.store_datasets import make_dataset

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
+from common.files import write_json_atomic
 from db.models import AuditEntry
 from labeller import edits, geometry, import_predictions, preannotate
 from labeller.importer import import_source
 from labeller.records import load_image
 from labeller.versions import register_model_version
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -37,7 +38,7 @@ def predictions_folder(src, out, score: float, shift: float = 0.0):
                                    for r in ann["segmentation"]]
         for image in doc["images"]:
             image.pop("labelled", None)
-        dsf.write_json_atomic(dsf.task_file(out, task), doc)
+        write_json_atomic(dsf.task_file(out, task), doc)
     return out
 
 

@@ -5,13 +5,14 @@ import shutil
 
 import pytest
 
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from labeller import edits, import_predictions
 from labeller.importer import import_source
 from labeller.locks import lock_image
 from labeller.queue import next_image, progress, set_priorities
 from labeller.records import load_image
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -30,7 +31,7 @@ def proposed(workspace, tmp_path):  # noqa: F811
         doc = json.loads(dsf.task_file(src, task).read_text())
         for ann in doc["annotations"]:
             ann["score"] = SCORES[ann["image_id"] - 1]
-        dsf.write_json_atomic(dsf.task_file(out, task), doc)
+        write_json_atomic(dsf.task_file(out, task), doc)
     import_predictions(workspace, out, "v1")
     return workspace, ids
 

@@ -10,7 +10,7 @@ import json
 import numpy as np
 from pycocotools.coco import COCO
 
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.conftest import run_teelab
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url  # noqa: F401

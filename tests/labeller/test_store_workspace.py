@@ -4,6 +4,8 @@ import json
 
 import pytest
 
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from labeller.importer import import_source
 from labeller.records import load_image
 from labeller.schema import load_schema
@@ -14,8 +16,7 @@ from labeller.versions import (
     register_model_version,
 )
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests.conftest import run_teelab
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
@@ -46,7 +47,7 @@ def test_a_workspace_schema_file_adds_tasks_and_classes(tmp_path, db_url):  # no
         assert ws.catalog.class_id("parts", "pocket") and ws.catalog.class_id("stain", "ink")
         src = make_dataset(tmp_path / "src", n=1)
         entry = json.loads((src / "state.json").read_text())["images"]
-        dsf.write_json_atomic(src / "stain.json", dsf.coco_document(entry, [
+        write_json_atomic(src / "stain.json", dsf.coco_document(entry, [
             {"id": 1, "image_id": 1, "category_id": 2, "bbox": [10, 10, 20, 20], "area": 400,
              "iscrowd": 0}], ["dirt", "ink"]))
         (image_id,) = import_source(ws, src).image_ids

@@ -13,9 +13,9 @@ import pytest
 from pycocotools import mask as coco_mask
 from pycocotools.coco import COCO
 
+from common.errors import TeelabError
 from labeller.synthetic import PastePool, generate_dataset
 from labeller.synthetic.polygons import mask_polygons
-from model.errors import TeelabError
 
 CC0 = Path("/work/shared/data/cc0-tshirts/images")  # real photos, CC0 (see the README beside them)
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")

@@ -9,8 +9,8 @@ from datetime import timedelta
 
 import pytest
 
+from common.clock import utcnow
 from labeller import training_runs as runs
-from labeller.shapes import utcnow
 from labeller.versions import get_model_version, register_model_version
 from tests.store_support import db_url, workspace  # noqa: F401
 

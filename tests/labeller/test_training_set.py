@@ -8,12 +8,13 @@ import pytest
 from pycocotools.coco import COCO
 from sqlalchemy import select
 
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from db.models import Image
 from labeller import build_training_set, edits, import_predictions
 from labeller.importer import import_source
 from labeller.records import load_image
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests.labeller.test_store_preannotate import predictions_folder
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
@@ -94,7 +95,7 @@ def test_a_task_with_open_proposals_is_not_labelled(workspace, tmp_path):  # noq
               "area": 1296}
     pred = tmp_path / "pred"
     pred.mkdir()
-    dsf.write_json_atomic(dsf.task_file(pred, "state"),
+    write_json_atomic(dsf.task_file(pred, "state"),
                           dsf.coco_document([entry], [corner], workspace.schema.task("state").classes))
     report = import_predictions(workspace, pred, "v1")
     assert report.proposals["state"] == 1

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from common.errors import TeelabError
 from labeller import geometry
 from labeller.exporter import export_store
 from labeller.importer import import_source
@@ -16,8 +17,7 @@ from labeller.locks import lock_image
 from labeller.records import image_ids, load_image
 from labeller.workspace import Workspace
 from labeller.yolo import read_data_yaml, split_folders
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests import ultralytics_rule as ur
 from tests.conftest import run_teelab
 from tests.store_datasets import make_dataset

@@ -1,6 +1,6 @@
 import torch
 
-from model.anchors import bbox2dist, dist2bbox, make_anchors
+from model.net.anchors import bbox2dist, dist2bbox, make_anchors
 
 
 def test_anchor_centres_and_strides():

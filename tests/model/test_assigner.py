@@ -1,6 +1,6 @@
 import torch
 
-from model.assigner import TaskAlignedAssigner
+from model.train.assigner import TaskAlignedAssigner
 
 
 def _scores(rows: list[list[float]]) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 import torch
 
-from model.attention import LightConvBlock, LightSelfAttention, SAGANAttention
+from model.net.attention import LightConvBlock, LightSelfAttention, SAGANAttention
 
 
 def test_attention_matches_the_written_out_sagan_formula():

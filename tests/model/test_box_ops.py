@@ -2,8 +2,8 @@ import math
 
 import torch
 
-from model.box_ops import bbox_iou, box_interior, crop_mask, pairwise_iou
-from model.loss import bbox_ciou, decode_distances, dfl_loss
+from model.net.box_ops import bbox_iou, box_interior, crop_mask, pairwise_iou
+from model.train.loss import bbox_ciou, decode_distances, dfl_loss
 
 
 def test_ciou_of_identical_boxes_is_one():

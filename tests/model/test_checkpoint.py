@@ -5,10 +5,10 @@ import json
 import pytest
 import torch
 
-from model.build import build_model
+from common.errors import TeelabError
 from model.checkpoint import load_checkpoint, load_weights, save_checkpoint
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from model.net.build import build_model
+from model.net.tasks import TaskSpec
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "stack"))
 POINTS = TaskSpec("points", "pose", ("hand",), kpt_shape=(2, 3))

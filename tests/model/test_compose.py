@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from model.build import build_model, build_single_task
+from common.errors import TeelabError
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.compose import add_task, compose, set_head
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from model.net.build import build_model, build_single_task
+from model.net.tasks import TaskSpec
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "stack"))
 PARTS = TaskSpec("parts", "segment", ("collar", "sleeve"))

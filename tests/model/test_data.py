@@ -5,13 +5,13 @@ import pytest
 import torch
 from pycocotools import mask as mask_utils
 
-from model import dataset_folder as df
-from model.augment import AugmentConfig, random_affine
-from model.data import MultiTaskDataset, PartsCropDataset, collate, make_loader
-from model.data_index import DataWarning, specs_from_folder
-from model.errors import TeelabError
-from model.instances import clip_polygon, polygon_area
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.data.augment import AugmentConfig, random_affine
+from model.data.data_index import DataWarning, specs_from_folder
+from model.data.datasets import MultiTaskDataset, PartsCropDataset, collate, make_loader
+from model.data.label_geometry import clip_polygon, polygon_area
+from model.net.tasks import TaskSpec
 from tests.dataset_factory import LAYER, PARTS, STATE, make_dataset
 
 SPECS = [TaskSpec("state", "segment", tuple(STATE)), TaskSpec("layer", "segment", tuple(LAYER)),
@@ -55,7 +55,7 @@ def test_batch_has_the_shared_format(folder):
 
 
 def test_plain_letterbox_boxes_are_exact(folder):
-    doc = df.read_json(folder / "state.json")
+    doc = read_json(folder / "state.json")
     dataset = MultiTaskDataset(folder, SPECS, imgsz=128, split="all")
     sample = dataset[0]
     first = doc["annotations"][0]
@@ -154,7 +154,7 @@ def test_rle_segmentation_gives_the_polygon_mask(tmp_path):
         else:  # uncompressed counts
             full = mask_utils.decode(rle)
             ann["segmentation"] = {"size": [120, 160], "counts": _uncompressed_counts(full)}
-    df.write_json_atomic(tmp_path / "state.json", doc)
+    write_json_atomic(tmp_path / "state.json", doc)
     from_rle = MultiTaskDataset(tmp_path, SPECS[:1], imgsz=128, split="all")[0]
     np.testing.assert_allclose(from_rle["tasks"]["state"]["boxes"].numpy(),
                                plain["tasks"]["state"]["boxes"].numpy(), atol=1.5)

@@ -2,8 +2,9 @@ import json
 
 import pytest
 
-from model import dataset_folder as df
-from model.errors import TeelabError
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.data import dataset_folder as df
 
 
 def test_default_split_is_stable_and_near_80_20():
@@ -29,7 +30,7 @@ def test_check_dataset_folder_names_what_is_missing(tmp_path):
     (tmp_path / "images").mkdir()
     with pytest.raises(TeelabError, match="no task file"):
         df.check_dataset_folder(tmp_path)
-    df.write_json_atomic(tmp_path / "state.json", df.coco_document([], [], ["flat"]))
+    write_json_atomic(tmp_path / "state.json", df.coco_document([], [], ["flat"]))
     # export.json counts images and annotations; it is not a task file.
     (tmp_path / "export.json").write_text(json.dumps({"images": 3, "annotations": {"state": 2}}))
     assert df.check_dataset_folder(tmp_path) == ["state"]
@@ -39,7 +40,7 @@ def test_malformed_json_is_named(tmp_path):
     bad = tmp_path / "state.json"
     bad.write_text("{not json")
     with pytest.raises(TeelabError, match="state.json: malformed JSON"):
-        df.read_json(bad)
+        read_json(bad)
 
 
 @pytest.mark.parametrize("name", ["../x.jpg", "/etc/passwd", "a/../../b.png", ""])

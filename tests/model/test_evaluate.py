@@ -11,11 +11,17 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from model import dataset_folder as df
-from model.data_index import DataWarning
-from model.errors import TeelabError
-from model.evaluate import evaluate_documents, evaluate_folders, evaluate_model, write_predictions
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.data import dataset_folder as df
+from model.data.data_index import DataWarning
+from model.eval.evaluate import (
+    evaluate_documents,
+    evaluate_folders,
+    evaluate_model,
+    write_predictions,
+)
+from model.net.tasks import TaskSpec
 from tests.dataset_factory import LAYER, PARTS, STATE, make_dataset
 
 SPECS = [TaskSpec("state", "segment", tuple(STATE)), TaskSpec("layer", "segment", tuple(LAYER)),
@@ -48,7 +54,7 @@ def as_predictions(doc: dict, shift=lambda i: (0.0, 0.0), score=lambda i: 1.0) -
 
 
 def direct_cocoeval(gt_path, pred: dict, iou_type: str, img_ids: list[int], cat_ids=None):
-    """The plain pycocotools recipe, written out independently of model/evaluate.py."""
+    """The plain pycocotools recipe, written out independently of model/eval/evaluate.py."""
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO(str(gt_path))
         results = []
@@ -81,7 +87,7 @@ def data(tmp_path_factory):
 def test_perfect_predictions_score_one(data, tmp_path):
     root, docs = data
     for task, doc in docs.items():
-        df.write_json_atomic(tmp_path / f"{task}.json", as_predictions(doc))
+        write_json_atomic(tmp_path / f"{task}.json", as_predictions(doc))
     report = evaluate_folders(root, tmp_path, split="all")
     assert set(report["tasks"]) == {"state", "layer", "parts"}
     for task in report["tasks"].values():
@@ -125,7 +131,7 @@ def test_shifted_predictions_agree_with_direct_cocoeval(data, tmp_path):
                                   score=lambda i: 0.3 + 0.07 * (i % 10))
              for task, doc in docs.items()}
     for task, pred in preds.items():
-        df.write_json_atomic(tmp_path / f"{task}.json", pred)
+        write_json_atomic(tmp_path / f"{task}.json", pred)
     report = evaluate_folders(root, tmp_path, split="val")
     for task, doc in docs.items():
         val_ids = [img["id"] for img in doc["images"] if img["split"] == "val"]
@@ -143,7 +149,7 @@ def test_shifted_predictions_agree_with_direct_cocoeval(data, tmp_path):
 def test_empty_predictions_score_zero(data, tmp_path):
     root, docs = data
     for task, doc in docs.items():
-        df.write_json_atomic(tmp_path / f"{task}.json", {**as_predictions(doc), "annotations": []})
+        write_json_atomic(tmp_path / f"{task}.json", {**as_predictions(doc), "annotations": []})
     report = evaluate_folders(root, tmp_path, split="val", tasks=["state"])
     assert list(report["tasks"]) == ["state"]
     assert report["tasks"]["state"]["segm"]["map"] == 0.0 and report["tasks"]["state"]["bbox"]["map50"] == 0.0
@@ -155,11 +161,11 @@ def test_unlabelled_images_are_left_out(tmp_path):
     pred = as_predictions(docs["state"])
     pred["annotations"] = [a for a in pred["annotations"] if a["image_id"] != 2]
     pred_dir.mkdir()
-    df.write_json_atomic(pred_dir / "state.json", pred)
+    write_json_atomic(pred_dir / "state.json", pred)
     assert evaluate_folders(gt_dir, pred_dir, split="all")["tasks"]["state"]["bbox"]["map"] < 1.0
     gt = docs["state"]
     gt["images"][1]["labelled"] = False
-    df.write_json_atomic(gt_dir / "state.json", gt)
+    write_json_atomic(gt_dir / "state.json", gt)
     report = evaluate_folders(gt_dir, pred_dir, split="all")
     assert report["tasks"]["state"]["bbox"]["map"] == 1.0 and report["tasks"]["state"]["images"] == 2
 
@@ -168,12 +174,12 @@ def test_bad_predictions_are_named(data, tmp_path):
     root, docs = data
     pred = as_predictions(docs["state"])
     del pred["annotations"][3]["score"]
-    df.write_json_atomic(tmp_path / "state.json", pred)
+    write_json_atomic(tmp_path / "state.json", pred)
     with pytest.raises(TeelabError, match="annotation .* has no score"):
         evaluate_folders(root, tmp_path, split="all")
     pred = as_predictions(docs["state"])
     pred["images"][0]["width"] = 999
-    df.write_json_atomic(tmp_path / "state.json", pred)
+    write_json_atomic(tmp_path / "state.json", pred)
     with pytest.raises(TeelabError, match="img_000.png is 999x120"):
         evaluate_folders(root, tmp_path, split="all")
     with pytest.raises(TeelabError, match="no task file for layer"):
@@ -205,7 +211,7 @@ def test_write_predictions_round_trip(data, tmp_path, as_mask):
     paths = write_predictions(tmp_path, [img["file_name"] for img in images],
                               [(img["height"], img["width"]) for img in images], results, SPECS, fps=12.5)
     assert sorted(p.name for p in paths) == ["layer.json", "parts.json", "state.json"]
-    written = df.read_json(tmp_path / "state.json")
+    written = read_json(tmp_path / "state.json")
     segmentation = written["annotations"][0]["segmentation"]
     assert isinstance(segmentation, dict) == as_mask
     report = evaluate_folders(root, tmp_path, split="val")
@@ -230,6 +236,6 @@ def test_evaluate_model_runs_a_predictor_and_skips_corrupt_images(tmp_path):
         report = evaluate_model(predict, SPECS, tmp_path, split="val", out=tmp_path / "pred")
     assert report["fps"] > 0 and report["tasks"]["state"]["images"] == 3
     assert all(t["segm"]["map"] == 1.0 for t in report["tasks"].values())
-    assert len(df.read_json(tmp_path / "pred" / "parts.json")["images"]) == 3
+    assert len(read_json(tmp_path / "pred" / "parts.json")["images"]) == 3
     with pytest.raises(TeelabError, match="the model has no task pose"):
         evaluate_model(predict, SPECS, tmp_path, tasks=["pose"])

@@ -4,9 +4,9 @@ import pytest
 import torch
 from torch import nn
 
-from model.bench import run_bench, task_combinations
-from model.flops import conv_gflops_by_module
-from model.tasks import TaskSpec
+from model.eval.bench import run_bench, task_combinations
+from model.eval.flops import conv_gflops_by_module
+from model.net.tasks import TaskSpec
 
 
 def test_transposed_conv_counts_over_output_or_input():

@@ -4,10 +4,10 @@ import pytest
 import torch
 from torch import nn
 
-from model.build import build_model
-from model.fuse import fold_batch_norms, inference_model
+from model.net.build import build_model
+from model.net.fuse import fold_batch_norms, inference_model
+from model.net.tasks import TaskSpec
 from model.predictor import Predictor
-from model.tasks import TaskSpec
 
 IMGSZ = 128
 SPECS = [TaskSpec("state", "segment", tuple("abcdefg")), TaskSpec("layer", "detect", ("top", "occ")),

@@ -12,8 +12,8 @@ import torch
 
 from app.cli import main
 from model.checkpoint import load_checkpoint
-from model.train import TrainConfig, train
-from model.trainer_parts import score_model
+from model.train.loop import TrainConfig, train
+from model.train.trainer_parts import score_model
 
 IMGSZ = 256
 # SGD at YOLOv8's lr0 learned fastest of the settings tried (AdamW 1.5e-3..6e-3, batch 2,

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from model.letterbox import (
+from model.data.letterbox import (
     PAD_VALUE,
     boxes_to_original,
     letterbox,

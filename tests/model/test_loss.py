@@ -1,13 +1,13 @@
-"""The loss on head outputs built by hand (train-mode format of model/heads.py)."""
+"""The loss on head outputs built by hand (train-mode format of model/net/heads.py)."""
 
 import math
 
 import pytest
 import torch
 
-from model.anchors import make_anchors
-from model.loss import MultiTaskLoss
-from model.tasks import TaskSpec
+from model.net.anchors import make_anchors
+from model.net.tasks import TaskSpec
+from model.train.loss import MultiTaskLoss
 
 IMGSZ = 64
 SHAPES = [(8, 8), (4, 4), (2, 2)]
@@ -197,7 +197,7 @@ def test_mask_loss_small_for_matching_masks_and_large_for_inverted():
 
 
 def test_unknown_weights_and_channel_mismatch_are_refused():
-    from model.errors import TeelabError
+    from common.errors import TeelabError
     with pytest.raises(TeelabError, match="unknown tasks: nope"):
         MultiTaskLoss(SPECS, weights={"nope": 1.0})
     wrong = TaskSpec("box", "detect", ("x", "y", "z"))

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from pycocotools import mask as mask_utils
 
 import model.predictor as predictor_module
-from model.evaluate import evaluate_model
+from model.eval.evaluate import evaluate_model
 from model.mask_crops import MaskCrop, largest_outline
 from model.postprocess import decode_mask_crops
 from model.predictor import Predictor

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from model.anchors import make_anchors
-from model.build import build_model
-from model.heads import Detect, Pose
-from model.tasks import TaskSpec
+from model.net.anchors import make_anchors
+from model.net.build import build_model
+from model.net.heads import Detect, Pose
+from model.net.tasks import TaskSpec
 
 SPECS = [TaskSpec("boxes", "detect", ("a", "b", "c")),
          TaskSpec("masks", "segment", ("a", "b", "c", "d", "e")),

@@ -1,11 +1,11 @@
-"""Class-agnostic garment AP and recall by hidden share (model.occlusion_eval via evaluate)."""
+"""Class-agnostic garment AP and recall by hidden share (model.eval.occlusion_eval via evaluate)."""
 
 from __future__ import annotations
 
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from model.evaluate import evaluate_documents
+from model.eval.evaluate import evaluate_documents
 
 CATS = [{"id": 1, "name": "flat"}, {"id": 2, "name": "fold-2"}, {"id": 3, "name": "table"}]
 

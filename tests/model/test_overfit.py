@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from model.box_ops import pairwise_iou
-from model.build import build_model
-from model.letterbox import letterbox
-from model.loss import MultiTaskLoss
+from model.data.letterbox import letterbox
+from model.net.box_ops import pairwise_iou
+from model.net.build import build_model
+from model.net.tasks import TaskSpec
 from model.predictor import Predictor
-from model.tasks import TaskSpec
+from model.train.loss import MultiTaskLoss
 from tests.conftest import REPO
 
 IMGSZ = 96
@@ -64,7 +64,7 @@ def draw_scene(seed: int) -> tuple[np.ndarray, dict[str, list[tuple[np.ndarray, 
 
 
 def training_batch(scenes: list) -> dict:
-    """The batch format of model/data.py, built by hand from the drawn scenes."""
+    """The batch format of model/data/datasets.py, built by hand from the drawn scenes."""
     images, tasks = [], {}
     for i, (image, labels) in enumerate(scenes):
         tensor_ready, _, (pad_x, pad_y) = letterbox(image, IMGSZ)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from model.errors import TeelabError
+from common.errors import TeelabError
+from model.net.tasks import TaskSpec
 from model.predictor import Instance, Predictor
-from model.tasks import TaskSpec
 
 IMGSZ = 64
 ANCHORS = 84  # 8*8 + 4*4 + 2*2
@@ -91,8 +91,8 @@ def test_bad_input_is_refused_in_one_line():
 
 
 def test_checkpoint_path_and_model_give_the_same_instances(tmp_path):
-    from model.build import build_model
     from model.checkpoint import save_checkpoint
+    from model.net.build import build_model
 
     torch.manual_seed(0)
     specs = [TaskSpec("garment", "segment", ("flat", "strip")),

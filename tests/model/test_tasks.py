@@ -1,7 +1,7 @@
 import pytest
 
-from model.errors import TeelabError
-from model.tasks import TaskSpec, parse_task_token
+from common.errors import TeelabError
+from model.net.tasks import TaskSpec, parse_task_token
 
 STATE = TaskSpec("state", "segment", ("flat", "strip"))
 

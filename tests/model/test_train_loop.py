@@ -19,11 +19,11 @@ import torch
 from safetensors.torch import load_file
 
 from app.cli import main
-from model.build import build_model
 from model.checkpoint import load_checkpoint, save_checkpoint
-from model.curves import read_metrics
-from model.data_index import specs_from_folder
-from model.train import TrainConfig, parameter_digest, train
+from model.data.data_index import specs_from_folder
+from model.net.build import build_model
+from model.train.curves import read_metrics
+from model.train.loop import TrainConfig, parameter_digest, train
 from tests.conftest import REPO
 from tests.dataset_factory import make_dataset
 

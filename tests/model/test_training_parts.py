@@ -6,9 +6,9 @@ import pytest
 import torch
 from torch import nn
 
-from model.curves import draw_curves, read_metrics
-from model.ema import ModelEMA
-from model.schedule import learning_rate
+from model.train.curves import draw_curves, read_metrics
+from model.train.ema import ModelEMA
+from model.train.schedule import learning_rate
 
 
 def test_warmup_then_cosine_ends_at_the_floor():
@@ -45,7 +45,7 @@ def test_curves_png_is_drawn_and_torn_lines_are_dropped(tmp_path):
 
 
 def test_curve_points_carry_their_epochs_when_validation_skips_some():
-    from model.curves import series
+    from model.train.curves import series
 
     rows = [{"epoch": e, "loss": {"state": {"box": 1.0}},
              **({"val": {"state": {"segm_map": 0.1 * e}}} if e % 2 == 0 else {})}
@@ -57,7 +57,7 @@ def test_curve_points_carry_their_epochs_when_validation_skips_some():
 
 
 def test_optimizer_state_round_trip_is_exact(tmp_path):
-    from model.train_state import load_optimizer, save_optimizer
+    from model.train.train_state import load_optimizer, save_optimizer
 
     torch.manual_seed(0)
     model = nn.Linear(3, 2)
@@ -80,7 +80,7 @@ def test_first_ctrl_c_waits_for_the_step_boundary_and_a_second_raises_at_once():
     import os
     import signal
 
-    from model.interrupt import StepBoundaryInterrupt
+    from model.train.interrupt import StepBoundaryInterrupt
 
     before = signal.getsignal(signal.SIGINT)
     stop = StepBoundaryInterrupt()

@@ -18,10 +18,10 @@ import pytest
 import torch
 from torch import nn
 
-from model.blocks import DFL, SPPF, Bottleneck, C2f, Conv, Proto
-from model.build import build_single_task
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.blocks import DFL, SPPF, Bottleneck, C2f, Conv, Proto
+from model.net.build import build_single_task
+from model.net.tasks import TaskSpec
 from model.ultralytics_import import load_ultralytics, read_ultralytics
 
 COCO = TaskSpec("coco", "segment", tuple(f"thing{i}" for i in range(80)))

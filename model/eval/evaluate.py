@@ -29,11 +29,12 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from tqdm import tqdm
 
-from model import dataset_folder as df
-from model import occlusion_eval
-from model.data_index import DataWarning, index_dataset, warn_skipped
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.data import dataset_folder as df
+from model.data.data_index import DataWarning, index_dataset, warn_skipped
+from model.eval import occlusion_eval
+from model.net.tasks import TaskSpec
 
 IOU_TYPES = {"segment": ("segm", "bbox"), "detect": ("bbox",), "pose": ("bbox",)}
 
@@ -186,7 +187,7 @@ def evaluate_task(gt_doc: dict, pred_doc: dict, iou_types: Sequence[str], split:
 
 
 def _garment_scores(gt: dict, results: dict[str, list[dict]], iou_types: Sequence[str]) -> dict:
-    """Class-agnostic AP and recall by hidden share (see :mod:`model.occlusion_eval`)."""
+    """Class-agnostic AP and recall by hidden share (see :mod:`model.eval.occlusion_eval`)."""
     gt_one, merged = occlusion_eval.agnostic(gt, results)
     coco = _quiet_coco(gt_one)
     scores: dict = {}
@@ -231,8 +232,8 @@ def evaluate_folders(data: Path, predictions: Path, split: str | None = "val",
     if not names:
         raise TeelabError(f"{predictions}: no task in common with {data} "
                           f"({', '.join(pred_tasks)} vs {', '.join(gt_tasks)})")
-    gt_docs = {n: df.read_json(df.task_file(data, n)) for n in names}
-    pred_docs = {n: df.read_json(df.task_file(predictions, n)) for n in names}
+    gt_docs = {n: read_json(df.task_file(data, n)) for n in names}
+    pred_docs = {n: read_json(df.task_file(predictions, n)) for n in names}
     fps = next((d.get("info", {}).get("fps") for d in pred_docs.values() if d.get("info", {}).get("fps")), 0.0)
     conf = max((d.get("info", {}).get("conf") or 0.0 for d in pred_docs.values()), default=0.0)
     if conf > 0.01:
@@ -329,7 +330,7 @@ def write_documents(out: Path, docs: dict[str, dict]) -> list[Path]:
     paths = []
     for name, doc in docs.items():
         path = df.task_file(out, name)
-        df.write_json_atomic(path, doc)
+        write_json_atomic(path, doc)
         paths.append(path)
     return paths
 
@@ -380,7 +381,7 @@ def evaluate_model(predict: Callable[[list[np.ndarray]], list[dict]], specs: Seq
     pred_docs = collector.documents()
     if out is not None:
         write_documents(out, pred_docs)
-    gt_docs = {s.name: df.read_json(df.task_file(data, s.name)) for s in chosen}
+    gt_docs = {s.name: read_json(df.task_file(data, s.name)) for s in chosen}
     if max_images is not None:
         scored = {r.file_name for r in records}
         gt_docs = {name: {**doc, "images": [i for i in doc.get("images", []) if i["file_name"] in scored]}

@@ -30,12 +30,19 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from model.augment import AugmentConfig, compose, hsv_jitter, random_affine, scale_shift, warp_image
-from model.data_index import ImageRecord, garment_boxes, index_dataset, warn_skipped
-from model.errors import TeelabError
-from model.instances import place_labels
-from model.letterbox import PAD_VALUE, letterbox_bgr
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.data.augment import (
+    AugmentConfig,
+    compose,
+    hsv_jitter,
+    random_affine,
+    scale_shift,
+    warp_image,
+)
+from model.data.data_index import ImageRecord, garment_boxes, index_dataset, warn_skipped
+from model.data.label_geometry import place_labels
+from model.data.letterbox import PAD_VALUE, letterbox_bgr
+from model.net.tasks import TaskSpec
 
 MASK_RATIO = 4
 

@@ -1,7 +1,7 @@
 """Reads a dataset folder (DESIGN section 3) into picklable per-image records.
 
 One :class:`ImageRecord` per image of the chosen split holds, per task, whether the image
-is labelled for it and its :class:`~model.instances.Label` list. A task whose file is
+is labelled for it and its :class:`~model.data.label_geometry.Label` list. A task whose file is
 missing, an image that a task file does not list, and an image entry with
 ``"labelled": false`` are all "not labelled" for that task. Images that cannot be read
 (missing, not an image, a file name that leaves the folder) are skipped with a
@@ -18,10 +18,11 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from model import dataset_folder as df
-from model.errors import TeelabError
-from model.instances import Label, parse_segmentation
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json
+from model.data import dataset_folder as df
+from model.data.label_geometry import Label, parse_segmentation
+from model.net.tasks import TaskSpec
 
 SPLIT_CHOICES = (*df.SPLITS, "all")
 
@@ -61,7 +62,7 @@ def specs_from_folder(folder: Path, tasks: list[str] | None = None) -> list[Task
         raise TeelabError(f"{folder}: no task file for {', '.join(missing)} (found: {', '.join(found)})")
     specs = []
     for name in names:
-        doc = df.read_json(df.task_file(folder, name))
+        doc = read_json(df.task_file(folder, name))
         cats = sorted(doc.get("categories", []), key=lambda c: c["id"])
         keypoints = next((c["keypoints"] for c in cats if c.get("keypoints")), None)
         if keypoints:
@@ -127,7 +128,7 @@ def _task_tables(folder: Path, spec: TaskSpec):
     path = df.task_file(folder, spec.name)
     if not path.is_file():
         return None
-    doc = df.read_json(path)
+    doc = read_json(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("images"), list):
         raise TeelabError(f"{path}: not a COCO instances file (no images list)")
     classes = _class_map(doc, spec, path)
@@ -189,7 +190,7 @@ def garment_boxes(folder: Path, garment_task: str, records: list[ImageRecord],
     path = df.task_file(folder, garment_task)
     if not path.is_file():
         raise TeelabError(f"{folder}: cropped parts need the garments of {path.name}, which is missing")
-    doc = df.read_json(path)
+    doc = read_json(path)
     names = {cat["id"]: cat.get("name") for cat in doc.get("categories", [])}
     file_of = {img["id"]: img["file_name"] for img in doc.get("images", [])}
     wanted = {record.file_name for record in records}

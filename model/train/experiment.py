@@ -1,6 +1,6 @@
 """``teelab experiment paper``: the seed paper's comparisons, re-run on any dataset folder.
 
-Runs, each trained with :func:`model.train.train` under the same settings and scored on
+Runs, each trained with :func:`model.train.loop.train` under the same settings and scored on
 the val split (mask mAP, box mAP for tasks without masks):
 
 - ``single-<task>``: each task alone (hyctas head);
@@ -12,8 +12,8 @@ the val split (mask mAP, box mAP for tasks without masks):
   twice from the same weights: on the main tasks only (``main-ft``), and with the
   auxiliary task's branch added (``main-ft-aux``, :func:`model.compose.add_task`).
 
-Speed (Table III) comes from :func:`model.bench.run_bench` on random input. Everything
-lands in ``OUT/results.json`` and ``OUT/report.md`` (see :mod:`model.experiment_report`).
+Speed (Table III) comes from :func:`model.eval.bench.run_bench` on random input. Everything
+lands in ``OUT/results.json`` and ``OUT/report.md`` (see :mod:`model.train.experiment_report`).
 """
 
 from __future__ import annotations
@@ -25,17 +25,18 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from model import dataset_folder as df
-from model.bench import machine_description, run_bench
-from model.build import build_model
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
 from model.checkpoint import save_checkpoint
 from model.compose import compose
-from model.data_index import specs_from_folder
-from model.distributed import pick_device
-from model.errors import TeelabError
-from model.flops import count_model
-from model.train import TrainConfig, train
-from model.trainer_parts import score_model
+from model.data import dataset_folder as df
+from model.data.data_index import specs_from_folder
+from model.eval.bench import machine_description, run_bench
+from model.eval.flops import count_model
+from model.net.build import build_model
+from model.train.distributed import pick_device
+from model.train.loop import TrainConfig, train
+from model.train.trainer_parts import score_model
 
 
 @dataclass
@@ -80,7 +81,7 @@ def data_summary(data: Path, tasks: list[str]) -> dict:
     """Image counts per split and instance counts per task, as the report states them."""
     summary: dict = {"folder": str(data), "tasks": {}}
     for task in tasks:
-        doc = df.read_json(df.task_file(data, task))
+        doc = read_json(df.task_file(data, task))
         splits: dict[str, int] = {}
         for image in doc.get("images", []):
             splits[df.image_split(image)] = splits.get(df.image_split(image), 0) + 1
@@ -194,11 +195,11 @@ class PaperExperiment:
 
 def run_paper(config: ExperimentConfig) -> dict:
     """Runs every comparison, writes ``results.json`` and ``report.md``; returns the results."""
-    from model.experiment_report import write_report
+    from model.train.experiment_report import write_report
 
     results = PaperExperiment(config).run()
     out = Path(config.out)
-    df.write_json_atomic(out / "results.json", results)
+    write_json_atomic(out / "results.json", results)
     (out / "report.md").write_text(write_report(results), encoding="utf-8")
     return results
 

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from torch import nn
 
-from model.backbone import build_backbone
-from model.errors import TeelabError
-from model.heads import HEAD_VARIANTS, build_head
-from model.multitask import MultiTaskModel, TaskBranch
-from model.neck import PANNeck
-from model.scales import Scale, get_scale
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.backbone import build_backbone
+from model.net.heads import HEAD_VARIANTS, build_head
+from model.net.multitask import MultiTaskModel, TaskBranch
+from model.net.neck import PANNeck
+from model.net.scales import Scale, get_scale
+from model.net.tasks import TaskSpec
 
 
 def build_branch(spec: TaskSpec, scale: str | Scale = "n", head: str = "hyctas",

@@ -8,12 +8,11 @@ read them through it.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
-from typing import Any
 
-from model.errors import TeelabError
+from common.errors import TeelabError
+from common.files import read_json
 
 IMAGES_DIR = "images"
 SPLITS = ("train", "val", "test")
@@ -57,28 +56,6 @@ def coco_document(images: list[dict], annotations: list[dict], classes: list[str
         "annotations": annotations,
         "categories": categories(classes),
     }
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Writes to a temporary name and renames, so a reader never sees half a file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as handle:
-        # dumps, not dump: only the one-shot encoder runs in C (several times faster).
-        handle.write(json.dumps(data, separators=(",", ":")))
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-
-
-def read_json(path: Path) -> Any:
-    try:
-        with open(path, encoding="utf-8") as handle:
-            return json.load(handle)
-    except json.JSONDecodeError as exc:
-        raise TeelabError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
-    except OSError as exc:
-        raise TeelabError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def find_tasks(folder: Path) -> list[str]:

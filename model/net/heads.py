@@ -2,9 +2,9 @@
 
 Each head takes the neck's three levels (strides 8, 16, 32) and comes in two variants:
 ``yolov8`` (plain) and ``hyctas``, which first passes every level through HyCTAS's light
-self-attention cell and light conv cell (:class:`model.attention.HyctasRefine`).
+self-attention cell and light conv cell (:class:`model.net.attention.HyctasRefine`).
 
-Outputs, A = total anchors over the levels (see :mod:`model.anchors`):
+Outputs, A = total anchors over the levels (see :mod:`model.net.anchors`):
 
 - train mode: ``{"feats": [(B, 4*16 + nc, h_l, w_l)] * 3}``, plus for segment
   ``"mask_coef": (B, 32, A)`` and ``"proto": (B, 32, H/4, W/4)``, plus for pose
@@ -21,10 +21,10 @@ import math
 import torch
 from torch import nn
 
-from model.anchors import STRIDES, dist2bbox, make_anchors
-from model.attention import HyctasRefine
-from model.blocks import DFL, Conv, Proto
-from model.tasks import TaskSpec
+from model.net.anchors import STRIDES, dist2bbox, make_anchors
+from model.net.attention import HyctasRefine
+from model.net.blocks import DFL, Conv, Proto
+from model.net.tasks import TaskSpec
 
 HEAD_VARIANTS = ("yolov8", "hyctas")
 REG_MAX = 16
@@ -154,7 +154,7 @@ class Pose(Detect):
 
 def build_head(spec: TaskSpec, in_channels: tuple[int, int, int], variant: str,
                proto_channels: int) -> Detect:
-    """The head for a :class:`model.tasks.TaskSpec`."""
+    """The head for a :class:`model.net.tasks.TaskSpec`."""
     if spec.type == "segment":
         return Segment(spec.num_classes, in_channels, variant, proto_channels)
     if spec.type == "pose":

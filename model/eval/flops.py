@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from model.multitask import MultiTaskModel
+from model.net.multitask import MultiTaskModel
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """What one training run holds: datasets, loader, model, loss, validation and saving.
 
-:mod:`model.train` owns the loop; this module owns how a run is set up from its config.
+:mod:`model.train.loop` owns the loop; this module owns how a run is set up from its config.
 """
 
 from __future__ import annotations
@@ -12,19 +12,19 @@ import torch
 from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 
-from model.augment import AugmentConfig
-from model.build import build_model
+from common.errors import TeelabError
 from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
 from model.compose import add_task, set_head
-from model.data import MultiTaskDataset, PartsCropDataset, make_loader
-from model.data_index import specs_from_folder
-from model.dataset_folder import check_dataset_folder, task_file
-from model.distributed import Rank
-from model.errors import TeelabError
-from model.evaluate import evaluate_model
-from model.loss import MultiTaskLoss
-from model.multitask import MultiTaskModel
+from model.data.augment import AugmentConfig
+from model.data.data_index import specs_from_folder
+from model.data.dataset_folder import check_dataset_folder, task_file
+from model.data.datasets import MultiTaskDataset, PartsCropDataset, make_loader
+from model.eval.evaluate import evaluate_model
+from model.net.build import build_model
+from model.net.multitask import MultiTaskModel
 from model.predictor import Predictor
+from model.train.distributed import Rank
+from model.train.loss import MultiTaskLoss
 
 # Augmentation strengths by name. "light" keeps the colours and the flip and moves shapes
 # only a little: for tiny datasets and short runs that must fit their own images.

@@ -4,7 +4,7 @@ Every random choice is drawn from a ``numpy.random.Generator`` that the dataset 
 from ``(seed, epoch, index)``, so a sample never depends on which worker builds it.
 Geometry moves through a single 2x3 matrix: the image is warped by it, and polygons,
 RLE masks, boxes and keypoints are mapped by the very same matrix (see
-:mod:`model.instances`), which keeps labels and pixels in step.
+:mod:`model.data.label_geometry`), which keeps labels and pixels in step.
 
 Matrices here act on *continuous* pixel coordinates, where pixel ``i`` covers
 ``[i, i + 1)``; :func:`warp_image` turns them into OpenCV's centre-indexed convention.
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from model.letterbox import PAD_VALUE
+from model.data.letterbox import PAD_VALUE
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """YOLOv8's loss for each task type, and their weighted sum over a model's tasks.
 
-Per task, from the head's train-mode output (see model/heads.py):
+Per task, from the head's train-mode output (see model/net/heads.py):
 - detect: BCE over class scores against the assigner's soft targets, CIoU and DFL on the
   boxes of the positive anchors, each weighted by the anchor's target score and divided
   by the sum of target scores (at least 1);
@@ -22,11 +22,11 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from model.anchors import STRIDES, bbox2dist, dist2bbox, make_anchors
-from model.assigner import Assignment, TaskAlignedAssigner
-from model.box_ops import bbox_ciou, box_area, crop_mask
-from model.errors import TeelabError
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.anchors import STRIDES, bbox2dist, dist2bbox, make_anchors
+from model.net.box_ops import bbox_ciou, box_area, crop_mask
+from model.net.tasks import TaskSpec
+from model.train.assigner import Assignment, TaskAlignedAssigner
 
 __all__ = ["GAINS", "REG_MAX", "MultiTaskLoss", "bbox_ciou", "decode_distances", "dfl_loss"]
 

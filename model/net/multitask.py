@@ -7,12 +7,12 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
-from model.anchors import STRIDES
-from model.backbone import Backbone
-from model.errors import TeelabError
-from model.heads import Detect
-from model.neck import PANNeck
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.anchors import STRIDES
+from model.net.backbone import Backbone
+from model.net.heads import Detect
+from model.net.neck import PANNeck
+from model.net.tasks import TaskSpec
 
 
 class TaskBranch(nn.Module):
@@ -33,7 +33,7 @@ class MultiTaskModel(nn.Module):
     """``model(images (B, 3, H, W), tasks=None) -> {task_name: head_output}``.
 
     The backbone runs once per call, whatever the number of tasks; ``tasks`` picks a
-    subset (all tasks by default). Head outputs are described in :mod:`model.heads`.
+    subset (all tasks by default). Head outputs are described in :mod:`model.net.heads`.
     """
 
     strides = STRIDES

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from model.blocks import SPPF, C2f, Conv
-from model.scales import Scale, get_scale
+from model.net.blocks import SPPF, C2f, Conv
+from model.net.scales import Scale, get_scale
 
 # Official layer index -> our attribute name. Inside each layer the names are YOLOv8's,
 # so ``model.{i}.<rest>`` in an official state dict is ``backbone.{name}.<rest>`` here.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 TASK_TYPES = ("detect", "segment", "pose")
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from model.box_ops import bbox_iou
+from model.net.box_ops import bbox_iou
 
 
 @dataclass

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 @dataclass(frozen=True)

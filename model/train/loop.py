@@ -32,14 +32,14 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from model.curves import draw_curves, read_metrics
-from model.distributed import Rank, init_from_env, pick_device, shutdown
-from model.ema import ModelEMA
-from model.errors import TeelabError
-from model.interrupt import StepBoundaryInterrupt
-from model.schedule import learning_rate
+from common.errors import TeelabError
 from model.threads import apply_thread_policy
-from model.train_state import load_optimizer, save_optimizer
+from model.train.curves import draw_curves, read_metrics
+from model.train.distributed import Rank, init_from_env, pick_device, shutdown
+from model.train.ema import ModelEMA
+from model.train.interrupt import StepBoundaryInterrupt
+from model.train.schedule import learning_rate
+from model.train.train_state import load_optimizer, save_optimizer
 
 Progress = Callable[[dict], None]
 EpochData = Callable[[int], Path]  # epoch -> the dataset folder whose train split that epoch uses
@@ -68,7 +68,7 @@ class TrainConfig:
     weights: Path | None = None
     resume: bool = False
     device: str | None = None
-    augment: str = "default"  # default | light | off (model/trainer_parts.py AUGMENT_PRESETS)
+    augment: str = "default"  # default | light | off (model/train/trainer_parts.py AUGMENT_PRESETS)
     parts_crops: bool = True  # the paper's cropped mode for parts, beside the full images
     val_every: int = 1
     val_images: int | None = 64  # per-epoch check on this many val images; None: all
@@ -149,7 +149,7 @@ def train(config: TrainConfig, on_progress: Progress | None = None,
     val split. Every epoch's folder must hold as many images as the first, so that the
     learning-rate schedule holds.
     """
-    from model.trainer_parts import Session
+    from model.train.trainer_parts import Session
 
     if config.optimizer not in DEFAULT_LR:
         raise TeelabError(f"optimizer must be adamw or sgd, got {config.optimizer!r}")
@@ -173,7 +173,7 @@ def _first_epoch(config: TrainConfig) -> int:
     """The epoch a run starts at: 0, or the one after the last saved when resuming."""
     if not config.resume:
         return 0
-    from model.train_state import saved_epoch
+    from model.train.train_state import saved_epoch
 
     return saved_epoch(Path(config.out) / "last.optim") + 1
 

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from model.augment import warp_image
+from model.data.augment import warp_image
 
 # Instances narrower or lower than this (input pixels) after augmentation are dropped.
 MIN_SIDE = 2.0

@@ -24,10 +24,10 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from model.build import build_model, build_single_task
-from model.flops import count_model
-from model.fuse import fold_batch_norms, inference_input, inference_model
-from model.tasks import TaskSpec
+from model.eval.flops import count_model
+from model.net.build import build_model, build_single_task
+from model.net.fuse import fold_batch_norms, inference_input, inference_model
+from model.net.tasks import TaskSpec
 
 
 @dataclass

@@ -6,8 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from model.blocks import C2f, Conv
-from model.scales import Scale
+from model.net.blocks import C2f, Conv
+from model.net.scales import Scale
 
 # Official layer index -> our attribute name (layers 10, 11, 13, 14, 17 and 20 are the
 # parameter-free up-samplings and concatenations).

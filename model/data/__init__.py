@@ -1,0 +1,1 @@
+"""Dataset folders (DESIGN section 3) read into training batches: index, letterbox, augment."""

@@ -1,0 +1,1 @@
+"""Scoring a model: COCO mAP per task, occlusion buckets, speed (Table III) and FLOPs."""
