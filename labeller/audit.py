@@ -12,8 +12,8 @@ from datetime import datetime
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
-from labeller.clock import utcnow
 from labeller.records import load_shapes
 
 SHAPE_FIELDS = ("task_id", "parent_id", "polygon", "bbox_x", "bbox_y", "bbox_w", "bbox_h",

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from common.clock import utcnow
 from db.models import Image, Label, Shape
 from labeller import geometry
-from labeller.clock import utcnow
 
 
 def set_polygon(shape: Shape, rings: geometry.Rings, image: Image) -> None:

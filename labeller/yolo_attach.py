@@ -19,9 +19,9 @@ from __future__ import annotations
 
 from sqlalchemy import update
 
+from common.clock import utcnow
 from db.models import Image, ImageTask
 from labeller import audit, geometry
-from labeller.clock import utcnow
 from labeller.coco_reader import ImageLabels, PendingShape
 from labeller.locks import free_for
 from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records

@@ -18,9 +18,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.dataset_folder import write_json_atomic
-from model.errors import TeelabError
-from model.fuse import fold_batch_norms
+from common.errors import TeelabError
+from common.files import atomic_path, write_json_atomic
+from model.net.fuse import fold_batch_norms
 
 FORMAT = "teelab-onnx/1"
 OPSET = 17
@@ -59,15 +59,13 @@ def export_onnx(model: nn.Module, meta: dict, out: str | Path, opset: int = OPSE
         names = [(task, key) for task, output in folded(example).items() for key in output]
     flat = [f"{task}.{key}" for task, key in names]
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = onnx_path.with_name(f".{onnx_path.name}.tmp")
-    with warnings.catch_warnings():
+    with atomic_path(onnx_path) as tmp, warnings.catch_warnings():
         # torch's TorchScript-based exporter: deprecated in favour of the dynamo one, which
         # needs onnxscript; this one needs only onnx and traces the model as it runs.
         warnings.simplefilter("ignore")
         torch.onnx.export(_FlatOutputs(folded, names), (example,), str(tmp), dynamo=False,
                           input_names=[INPUT], output_names=flat, opset_version=opset,
                           dynamic_axes={name: {0: "batch"} for name in [INPUT, *flat]})
-    tmp.replace(onnx_path)
     document = {**meta, "format": FORMAT, "dtype": "float32",
                 "onnx": {"file": onnx_path.name, "opset": opset, "input": INPUT,
                          "outputs": [{"name": f"{t}.{k}", "task": t, "key": k} for t, k in names],

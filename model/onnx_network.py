@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.errors import TeelabError
 from model.checkpoint import read_meta_file, task_specs
-from model.errors import TeelabError
+from model.net.tasks import TaskSpec
 from model.onnx_export import FORMAT, onnx_paths
-from model.tasks import TaskSpec
 
 
 def _session_options(threads: int):

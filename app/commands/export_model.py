@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 FORMATS = ("onnx",)
 

@@ -24,14 +24,14 @@ import torch
 from torch import nn
 
 from app.cli import main
-from model.assigner import TaskAlignedAssigner
-from model.bench import conv_throughput
-from model.distributed import Rank
-from model.ema import ModelEMA
-from model.flops import count_model
-from model.loss import SegmentationLoss
-from model.train import TrainConfig, make_optimizer
-from model.trainer_parts import Session
+from model.eval.bench import conv_throughput
+from model.eval.flops import count_model
+from model.train.assigner import TaskAlignedAssigner
+from model.train.distributed import Rank
+from model.train.ema import ModelEMA
+from model.train.loop import TrainConfig, make_optimizer
+from model.train.loss import SegmentationLoss
+from model.train.trainer_parts import Session
 
 IMGSZ, BATCH, STEPS, WARMUP = 320, 8, 6, 1
 TARGET = 2.0

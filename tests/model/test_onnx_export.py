@@ -16,9 +16,9 @@ import pytest
 import torch
 
 from model.checkpoint import load_checkpoint
-from model.evaluate import evaluate_model
-from model.fuse import inference_input, inference_model
-from model.letterbox import letterbox
+from model.data.letterbox import letterbox
+from model.eval.evaluate import evaluate_model
+from model.net.fuse import inference_input, inference_model
 from model.onnx_network import OnnxNetwork
 from model.predictor import Predictor
 from tests.conftest import run_teelab

@@ -1,5 +1,4 @@
-"""The store's one time format, in a module of its own so that reading the store's
-records (versions, runs, locks) does not import the shape geometry (OpenCV, pycocotools)."""
+"""The store's clock: one time format for every row and file the store writes."""
 
 from __future__ import annotations
 
