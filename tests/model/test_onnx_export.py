@@ -21,6 +21,7 @@ from model.eval.evaluate import evaluate_model
 from model.net.fuse import inference_input, inference_model
 from model.onnx_network import OnnxNetwork
 from model.predictor import Predictor
+from tests.app.test_model_commands import teelab_here
 from tests.conftest import run_teelab
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
@@ -99,23 +100,32 @@ def test_predictions_from_onnx_score_as_torch_on_the_demo_photos(exported):
 
 
 @pytest.mark.slow
-def test_predict_runs_an_onnx_file_as_a_user_types_it(exported):
-    folder = exported.parent
-    (folder / "photos").mkdir()
+def test_predict_runs_an_onnx_file_as_a_user_types_it(exported, capsys, monkeypatch):
+    monkeypatch.chdir(exported.parent)
+    Path("photos").mkdir()
     for path in sorted((DEMO / "images").iterdir())[:2]:
-        shutil.copy(path, folder / "photos")
+        shutil.copy(path, "photos")
     runs = {}
     for weights, out in (("model.onnx", "from-onnx"), ("teelab-tshirt-n", "from-torch")):
-        result = run_teelab("predict", "photos", "--weights", weights, "--out", out,
-                            "--conf", "0.25", "--json", cwd=folder)
-        assert result.returncode == 0, result.stderr
-        runs[out] = json.loads(result.stdout.splitlines()[-1])
+        code, stdout, stderr = teelab_here(capsys, "predict", "photos", "--weights", weights,
+                                           "--out", out, "--conf", "0.25", "--threads", "1", "--json")
+        assert code == 0, stderr
+        runs[out] = json.loads(stdout.splitlines()[-1])
     assert runs["from-onnx"]["images"] == 2
     assert runs["from-onnx"]["instances"] == runs["from-torch"]["instances"]
     assert runs["from-onnx"]["instances"]["state"] > 0
 
 
-def test_export_model_refuses_bad_input_in_one_line(tmp_path):
+def _one_line_error(capsys, *args: str) -> str:
+    code, _, stderr = teelab_here(capsys, *args)
+    lines = stderr.strip().splitlines()
+    assert code == 2 and len(lines) == 1, (args, stderr)
+    assert lines[0].startswith("teelab: error: ") and "Traceback" not in stderr
+    return lines[0]
+
+
+def test_export_model_refuses_bad_input_in_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     for suffix in (".json", ".safetensors"):
         shutil.copy(SHIPPED.with_suffix(suffix), tmp_path)
     cases = [
@@ -127,27 +137,22 @@ def test_export_model_refuses_bad_input_in_one_line(tmp_path):
         (("export-model", "teelab-tshirt-n", "--out", "no-such-folder/m.onnx"), "no such folder"),
     ]
     for args, fragment in cases:
-        result = run_teelab(*args, cwd=tmp_path)
-        lines = result.stderr.strip().splitlines()
-        assert result.returncode == 2 and len(lines) == 1, (args, result.stderr)
-        assert lines[0].startswith("teelab: error: ") and fragment in lines[0], (args, lines)
+        assert fragment in _one_line_error(capsys, *args), args
     assert json.loads((tmp_path / "teelab-tshirt-n.json").read_text()) == json.loads(
         SHIPPED.with_suffix(".json").read_text())
     assert not list(tmp_path.glob("*.onnx"))
 
 
-def test_predict_refuses_an_onnx_file_whose_json_is_not_an_export(tmp_path):
-    (tmp_path / "m.onnx").write_bytes(b"not onnx")
-    shutil.copy(SHIPPED.with_suffix(".json"), tmp_path / "m.json")  # a checkpoint's JSON
-    (tmp_path / "photos").mkdir()
-    cv2.imwrite(str(tmp_path / "photos" / "a.png"), np.zeros((32, 32, 3), np.uint8))
-    result = run_teelab("predict", "photos", "--weights", "m.onnx", "--out", "p", cwd=tmp_path)
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
-    assert "not the JSON of a teelab ONNX export" in result.stderr
-    (tmp_path / "m.json").write_text(json.dumps({
+def test_predict_refuses_an_onnx_file_whose_json_is_not_an_export(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("m.onnx").write_bytes(b"not onnx")
+    shutil.copy(SHIPPED.with_suffix(".json"), "m.json")  # a checkpoint's JSON
+    Path("photos").mkdir()
+    cv2.imwrite("photos/a.png", np.zeros((32, 32, 3), np.uint8))
+    args = ("predict", "photos", "--weights", "m.onnx", "--out", "p", "--threads", "1")
+    assert "not the JSON of a teelab ONNX export" in _one_line_error(capsys, *args)
+    Path("m.json").write_text(json.dumps({
         **json.loads(SHIPPED.with_suffix(".json").read_text()), "format": "teelab-onnx/1",
         "onnx": {"outputs": [{"name": "state.boxes", "task": "state", "key": "boxes"}]}}))
-    result = run_teelab("predict", "photos", "--weights", "m.onnx", "--out", "p", cwd=tmp_path)
-    assert result.returncode == 2 and "onnxruntime cannot load it" in result.stderr, result.stderr
-    assert not (tmp_path / "p").exists()
+    assert "onnxruntime cannot load it" in _one_line_error(capsys, *args)
+    assert not Path("p").exists()
