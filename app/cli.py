@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 from collections.abc import Sequence
@@ -65,5 +66,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The ``teelab`` executable: :func:`main`, then exit.
+
+    The interpreter's shutdown runs full garbage collections over every object still
+    alive; after SQLAlchemy's import that cost 0.15-0.25 CPU-s, as much as the rest of
+    ``teelab models list`` did beside the imports. Freezing moves them out of the
+    collector's reach (they are freed by reference counting as before), so the process
+    ends at once. Only here, where the process ends next: a caller of :func:`main` that
+    goes on (the test suite) keeps its collector as it was."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
