@@ -54,6 +54,11 @@ def test_bench_json_rows(capsys):
     (row,) = bench["rows"]
     assert row["tasks"] == ["state", "extra"]
     assert set(row) >= {"single_fps", "mtl_fps", "speedup", "predicted_speedup"}
+    # The fusion part: torch eager, folded, as the Predictor runs it, and onnxruntime.
+    fusion = bench["fusion"]
+    for key in ("unfolded_ms", "folded_ms", "inference_ms", "onnx_ms"):
+        assert fusion[key] > 0, (key, fusion)
+    assert 0 < fusion["onnx_fraction"] and fusion["gflops"] > 0
 
 
 @pytest.mark.parametrize("args,message", [
