@@ -1,6 +1,9 @@
-"""Argument types that turn bad command-line values into one clear argparse error."""
+"""Argument types that turn bad command-line values into one clear argparse error, and the
+prediction arguments that ``predict``, ``eval`` and ``predict --grasp`` share."""
 
 import argparse
+
+from common.errors import TeelabError
 
 
 def positive_int(text: str) -> int:
@@ -90,3 +93,19 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-det", type=positive_int, default=100, help="detections kept per image")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch and OpenCV threads (default: the cores other processes leave free)")
+
+
+def predictor_from_args(args: argparse.Namespace):
+    """The Predictor that ``--weights``, ``--conf`` and the like ask for (``eval`` too);
+    a task named by ``--tasks`` that the checkpoint lacks is a one-line error."""
+    from model.predictor import Predictor
+    from model.threads import apply_thread_policy
+
+    apply_thread_policy(args.threads)
+    predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
+                          iou=args.iou, max_det=args.max_det)
+    missing = [t for t in (args.tasks or []) if t not in predictor.specs]
+    if missing:
+        raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "
+                          f"(it has: {', '.join(predictor.specs)})")
+    return predictor

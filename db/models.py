@@ -13,6 +13,8 @@ from typing import Any
 from sqlalchemy import JSON, Float, ForeignKey, Index, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from common.status import ImageStatus, Review, RunStatus, VersionStatus
+
 SHORT = 32
 NAME = 255
 PATH = 1024
@@ -65,7 +67,7 @@ class ModelVersion(Base):
     name: Mapped[str] = mapped_column(String(NAME), unique=True)
     checkpoint: Mapped[str | None] = mapped_column(String(PATH))
     parent_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id"))
-    status: Mapped[str] = mapped_column(String(SHORT), default="candidate")
+    status: Mapped[str] = mapped_column(String(SHORT), default=VersionStatus.CANDIDATE)
     metrics: Mapped[dict[str, Any]] = mapped_column(default=dict)
     meta: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime]
@@ -77,7 +79,7 @@ class TrainingRun(Base):
     __tablename__ = "training_runs"
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    status: Mapped[str] = mapped_column(String(SHORT), default="queued")
+    status: Mapped[str] = mapped_column(String(SHORT), default=RunStatus.QUEUED)
     base_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id"))
     result_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id"))
     run_dir: Mapped[str | None] = mapped_column(String(PATH))
@@ -104,7 +106,7 @@ class Image(Base):
     height: Mapped[int]
     size_bytes: Mapped[int]
     split: Mapped[str | None] = mapped_column(String(SHORT))
-    status: Mapped[str] = mapped_column(String(SHORT), default="unreviewed")
+    status: Mapped[str] = mapped_column(String(SHORT), default=ImageStatus.UNREVIEWED)
     # Bumped by every change; an edit names the version it was made on.
     version: Mapped[int] = mapped_column(default=0)
     locked_by: Mapped[str | None] = mapped_column(String(NAME))
@@ -176,7 +178,7 @@ class Shape(Base):
     # 0 is the top of a pile; None where nobody set an order.
     layer_order: Mapped[int | None]
     source: Mapped[str] = mapped_column(String(SHORT))  # model | person | import
-    status: Mapped[str] = mapped_column(String(SHORT), default="proposed")
+    status: Mapped[str] = mapped_column(String(SHORT), default=Review.PROPOSED)
     model_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id"))
     score: Mapped[float | None] = mapped_column(Float)
     # The polygon as the model proposed it, kept once a person edits the geometry.

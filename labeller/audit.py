@@ -2,10 +2,14 @@
 
 A snapshot is plain JSON: ``{"shapes": {id: shape or null}, "image": {...}}``. Undo
 restores a row's ``before``, redo its ``after``; both are new rows, so the log only grows.
+Every change to an image's shapes goes through :func:`audited_change`, the one place that
+takes the snapshots, refreshes the image's summary and writes the row.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 
@@ -15,6 +19,8 @@ from sqlalchemy.orm import Session
 from common.clock import utcnow
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
 from labeller.records import load_shapes
+from labeller.summary import refresh_image
+from labeller.workspace import Workspace
 
 SHAPE_FIELDS = ("task_id", "parent_id", "polygon", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
                 "area", "layer_order", "source", "status", "model_version_id", "score",
@@ -107,6 +113,34 @@ def record(session: Session, user: str, action: str, image: Image, version_befor
     session.add(entry)
     session.flush()
     return entry
+
+
+@dataclass
+class AuditedChange:
+    """What :func:`audited_change` saw: the snapshot before, the changed part of it before
+    and after (``old``, ``new``) and the audit row written."""
+
+    before: dict
+    old: dict | None = None
+    new: dict | None = None
+    entry: AuditEntry | None = None
+
+
+@contextmanager
+def audited_change(session: Session, ws: Workspace, image: Image, user: str, action: str,
+                   target_id: int | None = None) -> Iterator[AuditedChange]:
+    """Snapshots ``image``, lets the caller change it inside the block, then diffs, refreshes
+    the image's summary columns and records one audit row. The caller has claimed the image
+    already (its version is one past the version the change started from)."""
+    version_before = image.version - 1
+    change = AuditedChange(image_snapshot(session, image))
+    yield change
+    session.flush()
+    session.expire(image, ["shapes", "task_states"])
+    change.old, change.new = diff(change.before, image_snapshot(session, image))
+    refresh_image(session, ws, image)
+    change.entry = record(session, user, action, image, version_before, change.old, change.new,
+                          target_id=target_id)
 
 
 @dataclass

@@ -9,13 +9,13 @@ first, the other photos next, the synthetic scenes (which it finds harder) last.
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy import select
 
 from common.errors import TeelabError
+from common.status import VersionStatus
 from db.models import Image
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
@@ -28,7 +28,7 @@ from labeller.versions import (
     update_model_version,
 )
 from labeller.workspace import Workspace
-from model.checkpoint import checkpoint_paths, read_meta
+from model.checkpoint import checkpoint_paths, copy_checkpoint, read_meta
 from static import STATIC_DIR
 
 DEMO_PHOTOS = STATIC_DIR / "demo" / "images"
@@ -64,7 +64,7 @@ def build_demo(path: Path, db_url: str | None = None, scenes: int = 40,
         generate_dataset(synth_dir, scenes, seed=DEMO_SYNTH_SEED, imgsz=640, scenes=DEMO_SCENES,
                          force=True, progress=True)
     report.scenes_added = len(import_source(ws, synth_dir / "images", "images").added)
-    _register_shipped(ws, weights, meta_file)
+    _register_shipped(ws)
     result = preannotate(ws, SHIPPED_VERSION, device=device)
     report.proposals = dict(result.proposals)
     report.images_annotated = result.stored
@@ -72,7 +72,7 @@ def build_demo(path: Path, db_url: str | None = None, scenes: int = 40,
     return ws, report
 
 
-def _register_shipped(ws: Workspace, weights: Path, meta_file: Path) -> None:
+def _register_shipped(ws: Workspace) -> None:
     target = ws.models_dir / SHIPPED_VERSION
     known = next((v for v in list_model_versions(ws) if v.name == SHIPPED_VERSION), None)
     if known is not None:
@@ -80,21 +80,14 @@ def _register_shipped(ws: Workspace, weights: Path, meta_file: Path) -> None:
         # nowhere (it was stored relative to the working directory): point it home again.
         stored = known.checkpoint_path(ws)
         if stored is None or not checkpoint_paths(stored)[0].is_file():
-            _copy_shipped(weights, meta_file, target)
+            copy_checkpoint(SHIPPED_MODEL, target)
             update_model_version(ws, SHIPPED_VERSION, checkpoint=target)
         return
-    _copy_shipped(weights, meta_file, target)
+    copy_checkpoint(SHIPPED_MODEL, target)
     meta = read_meta(target)
-    status = "active" if active_model_version(ws) is None else "candidate"
+    status = VersionStatus.ACTIVE if active_model_version(ws) is None else VersionStatus.CANDIDATE
     register_model_version(ws, SHIPPED_VERSION, checkpoint=target, status=status,
                            metrics=meta.get("metrics", {}), meta={"shipped": True})
-
-
-def _copy_shipped(weights: Path, meta_file: Path, target: Path) -> None:
-    for source, suffix in ((weights, ".safetensors"), (meta_file, ".json")):
-        tmp = target.with_name(f".{target.name}{suffix}.tmp")
-        shutil.copyfile(source, tmp)
-        tmp.replace(target.with_name(target.name + suffix))
 
 
 def _photos_first(ws: Workspace) -> None:

@@ -15,12 +15,12 @@ from sqlalchemy.orm import Session
 
 from common.clock import utcnow
 from common.errors import TeelabError
+from common.status import ImageStatus, Review, Source
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
 from labeller import audit, geometry
 from labeller.locks import StaleEditError, claim
-from labeller.records import HUMAN_STATUSES, load_shapes
+from labeller.records import load_shapes
 from labeller.shapes import new_label, new_shape, set_polygon
-from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 
 
@@ -71,18 +71,18 @@ class _Edit:
         class_id = self.ws.catalog.class_id(task, class_name)
         label = self.label(shape, task)
         if label is None:
-            new_label(shape, self.ws.catalog.task_ids[task], class_id, source="person",
-                      status="accepted", user=self.user)
+            new_label(shape, self.ws.catalog.task_ids[task], class_id, source=Source.PERSON,
+                      status=Review.ACCEPTED, user=self.user)
         else:
-            if label.source == "model" and label.proposed_class_id is None:
+            if label.source == Source.MODEL and label.proposed_class_id is None:
                 label.proposed_class_id = label.class_id
             if label.class_id != class_id:
-                label.class_id, label.source, label.score = class_id, "person", None
+                label.class_id, label.source, label.score = class_id, Source.PERSON, None
             changed = label.proposed_class_id not in (None, class_id)
-            label.status = "edited" if changed else "accepted"
+            label.status = Review.EDITED if changed else Review.ACCEPTED
             label.updated_by, label.updated_at = self.user, utcnow()
-        if shape.status in ("proposed", "rejected"):
-            shape.status = "accepted"
+        if shape.status in (Review.PROPOSED, Review.REJECTED):
+            shape.status = Review.ACCEPTED
 
     def add(self, task: str, polygon, labels: dict[str, str], parent_id: int | None) -> Shape:
         spec = self.ws.schema.task(task)
@@ -95,8 +95,8 @@ class _Edit:
             if self.task_name(parent) != spec.parent:
                 raise TeelabError(f"a {task} shape's parent must be a {spec.parent} shape")
         rings = _rings(polygon, self.image)
-        shape = new_shape(self.image, self.ws.catalog.task_ids[task], rings, source="person",
-                          status="accepted", user=self.user, parent_id=parent_id)
+        shape = new_shape(self.image, self.ws.catalog.task_ids[task], rings, source=Source.PERSON,
+                          status=Review.ACCEPTED, user=self.user, parent_id=parent_id)
         self.session.flush()
         for label_task, class_name in {task: labels.get(task), **labels}.items():
             if class_name is None:
@@ -119,17 +119,11 @@ def _run(ws: Workspace, user: str, image_id: int, version: int, action: str,
         raise TeelabError("an edit needs a user name")
     with ws.write() as session:
         image = claim(session, image_id, version, user)
-        before = audit.image_snapshot(session, image)
         edit = _Edit(ws, session, image, user)
-        change(edit)
-        session.flush()
-        session.expire(image, ["shapes", "task_states"])
-        after = audit.image_snapshot(session, image)
-        old, new = audit.diff(before, after)
-        refresh_image(session, ws, image)
-        entry = audit.record(session, user, action, image, version, old, new)
-        return EditResult(image.id, image.version, entry.id,
-                          tuple(edit.created) or tuple(int(i) for i in new["shapes"]))
+        with audit.audited_change(session, ws, image, user, action) as done:
+            change(edit)
+        return EditResult(image.id, image.version, done.entry.id,
+                          tuple(edit.created) or tuple(int(i) for i in done.new["shapes"]))
 
 
 # -- the operations ---------------------------------------------------------------------
@@ -143,10 +137,10 @@ def accept(ws: Workspace, user: str, image_id: int, version: int, shape_id: int,
         if labels == [None]:
             raise TeelabError(f"shape {shape_id} has no {task} label to accept")
         for label in labels:
-            if label.status != "edited":
-                label.status, label.updated_by, label.updated_at = "accepted", user, utcnow()
-        if shape.status != "edited":
-            shape.status = "accepted"
+            if label.status != Review.EDITED:
+                label.status, label.updated_by, label.updated_at = Review.ACCEPTED, user, utcnow()
+        if shape.status != Review.EDITED:
+            shape.status = Review.ACCEPTED
     return _run(ws, user, image_id, version, "accept", change)
 
 
@@ -159,18 +153,18 @@ def reject(ws: Workspace, user: str, image_id: int, version: int, shape_id: int,
             label = edit.label(shape, task)
             if label is None:
                 raise TeelabError(f"shape {shape_id} has no {task} label to reject")
-            label.status, label.updated_by, label.updated_at = "rejected", user, utcnow()
+            label.status, label.updated_by, label.updated_at = Review.REJECTED, user, utcnow()
             return
         _reject_shape(edit, shape)
     return _run(ws, user, image_id, version, "reject", change)
 
 
 def _reject_shape(edit: _Edit, shape: Shape) -> None:
-    shape.status = "rejected"
+    shape.status = Review.REJECTED
     for label in shape.labels:
-        label.status, label.updated_by, label.updated_at = "rejected", edit.user, utcnow()
+        label.status, label.updated_by, label.updated_at = Review.REJECTED, edit.user, utcnow()
     for child in load_shapes(edit.session, edit.image.id):
-        if child.parent_id == shape.id and child.status not in HUMAN_STATUSES:
+        if child.parent_id == shape.id and child.status not in Review.BY_PERSON:
             _reject_shape(edit, child)
 
 
@@ -186,10 +180,10 @@ def replace_polygon(ws: Workspace, user: str, image_id: int, version: int, shape
     """Replaces a shape's polygon (COCO rings or one flat ring)."""
     def change(edit: _Edit) -> None:
         shape = edit.shape(shape_id)
-        if shape.source == "model" and shape.model_polygon is None:
+        if shape.source == Source.MODEL and shape.model_polygon is None:
             shape.model_polygon = shape.polygon
         set_polygon(shape, _rings(polygon, edit.image), edit.image)
-        shape.status = "edited"
+        shape.status = Review.EDITED
         for label in shape.labels:
             label.polygon = None  # a person's outline holds for every task now
     return _run(ws, user, image_id, version, "replace_polygon", change)
@@ -220,7 +214,7 @@ def delete_shape(ws: Workspace, user: str, image_id: int, version: int,
     the queue still knows the model was wrong and a re-run does not propose it again."""
     def change(edit: _Edit) -> None:
         shape = edit.shape(shape_id)
-        if shape.source == "model":
+        if shape.source == Source.MODEL:
             _reject_shape(edit, shape)
         else:
             edit.session.delete(shape)
@@ -256,14 +250,14 @@ def accept_all(ws: Workspace, user: str, image_id: int, version: int, min_score:
     """Accepts every proposed label (of ``task``, or of all tasks) scoring ``min_score`` or more."""
     def change(edit: _Edit) -> None:
         for shape in load_shapes(edit.session, edit.image.id):
-            if shape.status == "rejected":
+            if shape.status == Review.REJECTED:
                 continue
             for label in shape.labels:
-                if (label.status == "proposed" and (label.score or 0.0) >= min_score
+                if (label.status == Review.PROPOSED and (label.score or 0.0) >= min_score
                         and (task is None or edit.ws.catalog.task_names[label.task_id] == task)):
-                    label.status, label.updated_by, label.updated_at = "accepted", user, utcnow()
-                    if shape.status == "proposed":
-                        shape.status = "accepted"
+                    label.status, label.updated_by, label.updated_at = Review.ACCEPTED, user, utcnow()
+                    if shape.status == Review.PROPOSED:
+                        shape.status = Review.ACCEPTED
     return _run(ws, user, image_id, version, "accept_all", change)
 
 
@@ -285,13 +279,13 @@ def mark_reviewed(ws: Workspace, user: str, image_id: int, version: int,
                                            labelled=True))
         for shape in load_shapes(edit.session, edit.image.id):
             for label in shape.labels:
-                if label.status == "proposed" and label.task_id in task_ids \
-                        and shape.status != "rejected":
-                    label.status, label.updated_by, label.updated_at = "accepted", user, utcnow()
-            if shape.status == "proposed" and any(lb.status in HUMAN_STATUSES
+                if label.status == Review.PROPOSED and label.task_id in task_ids \
+                        and shape.status != Review.REJECTED:
+                    label.status, label.updated_by, label.updated_at = Review.ACCEPTED, user, utcnow()
+            if shape.status == Review.PROPOSED and any(lb.status in Review.BY_PERSON
                                                   for lb in shape.labels):
-                shape.status = "accepted"
-        edit.image.status = "reviewed"
+                shape.status = Review.ACCEPTED
+        edit.image.status = ImageStatus.REVIEWED
     return _run(ws, user, image_id, version, "mark_reviewed", change)
 
 
@@ -321,12 +315,7 @@ def _replay(ws: Workspace, user: str, action: str) -> EditResult | None:
         except StaleEditError:
             raise StaleEditError(f"cannot {action}: image {target.image_id} was changed by "
                                  f"someone else after your {target.action}") from None
-        before = audit.image_snapshot(session, image)
-        audit.restore(session, image, target.before if action == "undo" else target.after)
-        session.expire(image, ["shapes", "task_states"])
-        after = audit.image_snapshot(session, image)
-        old, new = audit.diff(before, after)
-        refresh_image(session, ws, image)
-        entry = audit.record(session, user, action, image, expected_version, old, new,
-                             target_id=target_id)
-        return EditResult(image.id, image.version, entry.id, tuple(int(i) for i in new["shapes"]))
+        with audit.audited_change(session, ws, image, user, action, target_id=target_id) as done:
+            audit.restore(session, image, target.before if action == "undo" else target.after)
+        return EditResult(image.id, image.version, done.entry.id,
+                          tuple(int(i) for i in done.new["shapes"]))

@@ -25,10 +25,11 @@ from tqdm import tqdm
 from common.clock import utcnow
 from common.errors import TeelabError
 from common.files import write_json_atomic
+from common.status import Review, Source
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
 from labeller.coco_reader import task_order
-from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
+from labeller.records import ShapeRecord, model_version_names, shape_records
 from labeller.workspace import Workspace
 from model.data import dataset_folder as dsf
 
@@ -114,8 +115,8 @@ def _fresh_folder(out: Path) -> Iterator[Path]:
 
 
 def _keep(label, reviewed_only: bool) -> bool:
-    return label is not None and (label.status in HUMAN_STATUSES if reviewed_only
-                                  else label.status != "rejected")
+    return label is not None and (label.status in Review.BY_PERSON if reviewed_only
+                                  else label.status != Review.REJECTED)
 
 
 def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
@@ -135,7 +136,7 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
             if not _keep(label, reviewed_only):
                 if label is not None:
                     report.left_out[f"{spec.name}: {label.status}"] += 1
-                    if label.status == "proposed" and open_tasks is not None:
+                    if label.status == Review.PROPOSED and open_tasks is not None:
                         open_tasks.add(spec.name)
                 continue
             if not spec.owns_shapes and shape.id not in written[owner]:
@@ -154,9 +155,9 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
                    "bbox": [round(x, 2), round(y, 2), round(w, 2), round(h, 2)], "iscrowd": 0}
             if spec.parent:
                 ann["garment_id"] = shape.parent_id
-            if label.source == "model" and label.score is not None:
+            if label.source == Source.MODEL and label.score is not None:
                 ann["score"] = round(label.score, 4)
-            if label.status == "proposed" and label.model_version:
+            if label.status == Review.PROPOSED and label.model_version:
                 ann["model_version"] = label.model_version
             ann.update({k: v for k, v in label.extra.items() if k not in ann})
             result[spec.name].append(ann)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from common.clock import utcnow
 from common.errors import TeelabError
+from common.status import ImageStatus, Review, Source
 from db.models import Image, ImageTask
 from labeller import geometry, media, yolo, yolo_attach
 from labeller.coco_reader import (
@@ -276,7 +277,7 @@ def _store(ws: Workspace, item: _Item, sha: str, name: str, size: int, width: in
     with ws.write() as session:
         image = Image(sha256=sha, file_name=item.file_name, media_name=name, width=width,
                       height=height, size_bytes=size, split=item.split,
-                      status="reviewed" if reviewed else "unreviewed", created_at=utcnow(),
+                      status=ImageStatus.REVIEWED if reviewed else ImageStatus.UNREVIEWED, created_at=utcnow(),
                       shapes=[], task_states=[])
         session.add(image)
         session.flush()
@@ -287,18 +288,18 @@ def _store(ws: Workspace, item: _Item, sha: str, name: str, size: int, width: in
         for pending in labels.shapes:  # parents come before their parts
             parent_id = by_ref[pending.parent_ref] if pending.parent_ref else None
             shape = new_shape(image, catalog.task_ids[pending.task], pending.rings,
-                              source="import", status="accepted", parent_id=parent_id,
+                              source=Source.IMPORT, status=Review.ACCEPTED, parent_id=parent_id,
                               score=pending.score)
             if pending.area is not None:
                 shape.area = pending.area
             new_label(shape, catalog.task_ids[pending.task],
                       catalog.class_by_index[(pending.task, pending.class_index)],
-                      source="import", status="accepted", score=pending.score,
+                      source=Source.IMPORT, status=Review.ACCEPTED, score=pending.score,
                       extra=pending.extra)
             for task, label in pending.labels.items():
                 new_label(shape, catalog.task_ids[task],
-                          catalog.class_by_index[(task, label.class_index)], source="import",
-                          status="accepted", score=label.score, polygon=label.polygon,
+                          catalog.class_by_index[(task, label.class_index)], source=Source.IMPORT,
+                          status=Review.ACCEPTED, score=label.score, polygon=label.polygon,
                           extra=label.extra)
             session.flush()
             if pending.ref is not None:

@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.files import write_bytes_atomic
+
 MAX_PIXELS = 100_000_000
 # A 100 MP photo is rarely over 60 MB even as PNG; anything larger is refused unread.
 MAX_FILE_BYTES = 256 * 1024 * 1024
@@ -216,10 +218,5 @@ def write_media(folder: Path, name: str, data: bytes) -> bool:
     path = Path(folder) / name
     if path.exists():
         return False
-    tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, data)
     return True

@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 
 from common.clock import utcnow
 from common.errors import TeelabError
+from common.status import ImageStatus
 from db.models import Image
 from labeller.locks import LOCK_TTL_S, try_lock
 from labeller.workspace import Workspace
@@ -41,12 +42,12 @@ def _candidates(session: Session, user: str, mode: str, skip: Collection[int]) -
     if skip:
         query = query.where(Image.id.not_in(list(skip)))
     if mode == "label":
-        query = query.where(Image.status == "unreviewed").order_by(
+        query = query.where(Image.status == ImageStatus.UNREVIEWED).order_by(
             Image.priority.desc(), Image.uncertainty.desc(), Image.id)
     elif mode == "review-errors":
         query = query.where(Image.error_count > 0).order_by(Image.error_count.desc(), Image.id)
     elif mode == "occluded-piles":
-        query = query.where(Image.n_occluded > 0, Image.status == "unreviewed").order_by(
+        query = query.where(Image.n_occluded > 0, Image.status == ImageStatus.UNREVIEWED).order_by(
             Image.uncertainty.desc(), Image.id)
     elif mode == "random":
         return _random_candidates(session, query, skip)
@@ -107,7 +108,7 @@ def progress(ws: Workspace) -> dict:
     total, reviewed = Counter(), Counter()
     for split, status, count in rows:
         total[split or "none"] += count
-        if status == "reviewed":
+        if status == ImageStatus.REVIEWED:
             reviewed[split or "none"] += count
     return {"total": sum(total.values()), "reviewed": sum(reviewed.values()),
             "splits": {s: {"total": total[s], "reviewed": reviewed[s]} for s in sorted(total)}}

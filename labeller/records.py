@@ -10,10 +10,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from common.errors import TeelabError
+from common.status import Review, Source
 from db.models import Image, ModelVersion, Shape
 from labeller.workspace import Catalog, Workspace
-
-HUMAN_STATUSES = ("accepted", "edited")
 
 
 @dataclass(frozen=True)
@@ -48,12 +47,12 @@ class ShapeRecord:
 
     @property
     def rejected(self) -> bool:
-        return self.status == "rejected"
+        return self.status == Review.REJECTED
 
     def label(self, task: str) -> LabelRecord | None:
         """The task's label unless a person rejected it."""
         label = self.labels.get(task)
-        return None if label is None or label.status == "rejected" else label
+        return None if label is None or label.status == Review.REJECTED else label
 
     def class_of(self, task: str) -> str | None:
         label = self.label(task)
@@ -61,8 +60,8 @@ class ShapeRecord:
 
     @property
     def touched_by_person(self) -> bool:
-        return (self.source != "model" or self.status in HUMAN_STATUSES
-                or any(label.status in HUMAN_STATUSES for label in self.labels.values()))
+        return (self.source != Source.MODEL or self.status in Review.BY_PERSON
+                or any(label.status in Review.BY_PERSON for label in self.labels.values()))
 
 
 @dataclass(frozen=True)

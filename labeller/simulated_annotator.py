@@ -25,6 +25,7 @@ from pathlib import Path
 
 from common.errors import TeelabError
 from common.files import read_json
+from common.status import Review
 from labeller import edits, geometry
 from labeller.records import ImageRecord, ShapeRecord, load_image
 from labeller.schema import TaskDef
@@ -128,7 +129,7 @@ class SimulatedAnnotator:
                 matched[(task.name, true.ann_id)] = shape.id
                 self._keep(shape, true)
         for shape in open_shapes:  # proposals that meet nothing true
-            if load_image(self.ws, record.id).shape(shape.id).status != "rejected":
+            if load_image(self.ws, record.id).shape(shape.id).status != Review.REJECTED:
                 self._do("reject", edits.reject, shape.id)
 
     def _draw(self, task: TaskDef, true: TrueShape, parent_id: int | None) -> edits.EditResult:
@@ -146,7 +147,7 @@ class SimulatedAnnotator:
             if shape.class_of(task) != class_name:
                 self._do("fix_class", edits.relabel, shape.id, task, class_name)
         for task, label in shape.labels.items():  # a label the truth does not have (a table's layer)
-            if task not in true.classes and label.status != "rejected":
+            if task not in true.classes and label.status != Review.REJECTED:
                 self._do("fix_class", edits.reject, shape.id, task)
 
 

@@ -25,10 +25,10 @@ from sqlalchemy.exc import OperationalError
 
 from common.clock import utcnow
 from common.errors import TeelabError
+from common.status import ImageStatus, RunStatus, VersionStatus
 from db.models import Image, ModelVersion, TrainingRun
 from labeller.workspace import Workspace
 
-OPEN = ("queued", "running")
 # A queued row whose launcher never gave it a process is stale after this long.
 QUEUED_GRACE = timedelta(seconds=120)
 # A run on another machine is stale when its heartbeat is this old.
@@ -61,12 +61,12 @@ class RunInfo:
 
     @property
     def is_open(self) -> bool:
-        return self.status in OPEN
+        return self.status in RunStatus.OPEN
 
     @property
     def fraction(self) -> float:
         """0..1 through the training steps (1.0 once it finished)."""
-        if self.status == "finished":
+        if self.status == RunStatus.FINISHED:
             return 1.0
         steps = self.progress.get("steps") or 0
         return min(1.0, (self.progress.get("step") or 0) / steps) if steps else 0.0
@@ -158,7 +158,7 @@ def _stale_reason(row: TrainingRun, now: datetime) -> str | None:
     """Why an open run is dead, or None while its process lives."""
     progress = row.progress or {}
     if row.pid is None:
-        if row.status == "queued" and now - row.created_at < QUEUED_GRACE:
+        if row.status == RunStatus.QUEUED and now - row.created_at < QUEUED_GRACE:
             return None
         return "the launcher stopped before the training process started"
     heartbeat = progress.get("heartbeat")
@@ -179,15 +179,15 @@ def _lock(session) -> None:
 
 def _reap(session, now: datetime) -> list[int]:
     reaped = []
-    for row in session.scalars(select(TrainingRun).where(TrainingRun.status.in_(OPEN))):
+    for row in session.scalars(select(TrainingRun).where(TrainingRun.status.in_(RunStatus.OPEN))):
         reason = _stale_reason(row, now)
         if reason is None:
             continue
-        row.status, row.error, row.finished_at = "failed", reason, now
+        row.status, row.error, row.finished_at = RunStatus.FAILED, reason, now
         if row.result_version_id is not None:
             version = session.get(ModelVersion, row.result_version_id)
-            if version is not None and version.status == "training":
-                version.status = "rejected"
+            if version is not None and version.status == VersionStatus.TRAINING:
+                version.status = VersionStatus.REJECTED
                 version.meta = {**(version.meta or {}), "reason": reason}
         reaped.append(row.id)
     return reaped
@@ -198,7 +198,7 @@ def reap_stale_runs(ws: Workspace, now: datetime | None = None) -> list[int]:
     the UI may poll it often without taking the write lock while runs are healthy."""
     now = now or utcnow()
     with ws.session() as session:
-        open_rows = session.scalars(select(TrainingRun).where(TrainingRun.status.in_(OPEN))).all()
+        open_rows = session.scalars(select(TrainingRun).where(TrainingRun.status.in_(RunStatus.OPEN))).all()
         if not any(_stale_reason(row, now) for row in open_rows):
             return []
     with ws.write() as session:
@@ -218,16 +218,16 @@ def claim_run(ws: Workspace, requested_by: str, base_version: str | None = None,
         _lock(session)
         _reap(session, now)
         names = _names(session)
-        busy = session.scalar(select(TrainingRun).where(TrainingRun.status.in_(OPEN))
+        busy = session.scalar(select(TrainingRun).where(TrainingRun.status.in_(RunStatus.OPEN))
                               .order_by(TrainingRun.id))
         if busy is not None:
             raise RetrainBusy(_info(busy, names))
         state = {"requested_by": requested_by, "phase": "queued",
                  "reviewed_images": _reviewed_images(session), **(progress or {})}
-        row = TrainingRun(status="queued", base_version_id=_version_id(session, base_version),
+        row = TrainingRun(status=RunStatus.QUEUED, base_version_id=_version_id(session, base_version),
                           progress=state, created_at=now)
         if process is not None:
-            row.status, row.pid, row.started_at = "running", process["pid"], now
+            row.status, row.pid, row.started_at = RunStatus.RUNNING, process["pid"], now
             row.progress = {**state, **process, "phase": "starting",
                             "heartbeat": now.isoformat()}
         session.add(row)
@@ -239,7 +239,7 @@ def set_launched(ws: Workspace, run_id: int, pid: int) -> None:
     """The launcher started the run's process as ``pid`` (it is still ``queued``)."""
     with ws.write() as session:
         row = _row(session, run_id)
-        if row.status == "queued" and row.pid is None:
+        if row.status == RunStatus.QUEUED and row.pid is None:
             row.pid = pid
             row.progress = {**(row.progress or {}), "host": socket.gethostname(),
                             "proc_start": process_start_time(pid)}
@@ -250,11 +250,11 @@ def start_run(ws: Workspace, run_id: int) -> RunInfo:
     now = utcnow()
     with ws.write() as session:
         row = _row(session, run_id)
-        if row.status not in OPEN:
+        if row.status not in RunStatus.OPEN:
             raise TeelabError(f"training run {run_id} is {row.status}, not queued"
                               + (f": {row.error}" if row.error else ""))
         process = this_process()
-        row.status, row.pid, row.started_at = "running", process["pid"], now
+        row.status, row.pid, row.started_at = RunStatus.RUNNING, process["pid"], now
         row.progress = {**(row.progress or {}), **process, "phase": "starting",
                         "heartbeat": now.isoformat()}
         session.flush()
@@ -298,14 +298,14 @@ def finish_run(ws: Workspace, run_id: int, error: str | None = None,
     now = utcnow()
     with ws.write() as session:
         row = _row(session, run_id)
-        row.status = "failed" if error else "finished"
+        row.status = RunStatus.FAILED if error else RunStatus.FINISHED
         row.error, row.finished_at = error, now
         row.progress = {**(row.progress or {}), **(progress or {}),
                         "phase": "failed" if error else "done", "heartbeat": now.isoformat()}
         if error and row.result_version_id is not None:
             version = session.get(ModelVersion, row.result_version_id)
-            if version is not None and version.status == "training":
-                version.status = "rejected"
+            if version is not None and version.status == VersionStatus.TRAINING:
+                version.status = VersionStatus.REJECTED
                 version.meta = {**(version.meta or {}), "reason": error}
         session.flush()
         return _info(row, _names(session))
@@ -342,7 +342,7 @@ def latest_run(ws: Workspace, status: str | None = None) -> RunInfo | None:
 
 def _reviewed_images(session) -> int:
     return session.scalar(select(func.count()).select_from(Image)
-                          .where(Image.status == "reviewed")) or 0
+                          .where(Image.status == ImageStatus.REVIEWED)) or 0
 
 
 def reviewed_images(ws: Workspace) -> int:

@@ -10,10 +10,9 @@ from sqlalchemy import select, update
 
 from common.clock import utcnow
 from common.errors import TeelabError
+from common.status import VersionStatus
 from db.models import ModelVersion
 from labeller.workspace import Workspace
-
-STATUSES = ("training", "candidate", "active", "rejected")
 
 
 @dataclass(frozen=True)
@@ -39,11 +38,11 @@ def _record(row: ModelVersion, names: dict[int, str]) -> VersionRecord:
 
 
 def register_model_version(ws: Workspace, name: str, checkpoint: str | Path | None = None,
-                           parent: str | None = None, status: str = "candidate",
+                           parent: str | None = None, status: str = VersionStatus.CANDIDATE,
                            metrics: dict | None = None, meta: dict | None = None) -> VersionRecord:
     """Adds a version; ``checkpoint`` is stored relative to the workspace where it lies inside."""
-    if status not in STATUSES:
-        raise TeelabError(f"model status must be one of {', '.join(STATUSES)}, got {status!r}")
+    if status not in VersionStatus.ALL:
+        raise TeelabError(f"model status must be one of {', '.join(VersionStatus.ALL)}, got {status!r}")
     if checkpoint is not None:
         checkpoint = ws.to_stored(checkpoint)
     with ws.write() as session:
@@ -54,9 +53,9 @@ def register_model_version(ws: Workspace, name: str, checkpoint: str | Path | No
             parent_id = session.scalar(select(ModelVersion.id).where(ModelVersion.name == parent))
             if parent_id is None:
                 raise TeelabError(f"unknown parent model version {parent!r}")
-        if status == "active":
-            session.execute(update(ModelVersion).where(ModelVersion.status == "active")
-                            .values(status="candidate"))
+        if status == VersionStatus.ACTIVE:
+            session.execute(update(ModelVersion).where(ModelVersion.status == VersionStatus.ACTIVE)
+                            .values(status=VersionStatus.CANDIDATE))
         row = ModelVersion(name=name, checkpoint=checkpoint, parent_id=parent_id, status=status,
                            metrics=metrics or {}, meta=meta or {}, created_at=utcnow())
         session.add(row)
@@ -79,7 +78,7 @@ def get_model_version(ws: Workspace, name: str) -> VersionRecord:
 
 
 def active_model_version(ws: Workspace) -> VersionRecord | None:
-    return next((r for r in list_model_versions(ws) if r.status == "active"), None)
+    return next((r for r in list_model_versions(ws) if r.status == VersionStatus.ACTIVE), None)
 
 
 def promote(ws: Workspace, name: str) -> VersionRecord:
@@ -88,10 +87,10 @@ def promote(ws: Workspace, name: str) -> VersionRecord:
         row = session.scalar(select(ModelVersion).where(ModelVersion.name == name))
         if row is None:
             raise TeelabError(f"unknown model version {name!r}")
-        session.execute(update(ModelVersion).where(ModelVersion.status == "active",
+        session.execute(update(ModelVersion).where(ModelVersion.status == VersionStatus.ACTIVE,
                                                    ModelVersion.id != row.id)
-                        .values(status="candidate"))
-        row.status = "active"
+                        .values(status=VersionStatus.CANDIDATE))
+        row.status = VersionStatus.ACTIVE
     return get_model_version(ws, name)
 
 
@@ -100,9 +99,9 @@ def update_model_version(ws: Workspace, name: str, *, status: str | None = None,
                          meta: dict | None = None) -> VersionRecord:
     """Sets a version's status, checkpoint or metrics, and merges ``meta`` into its meta.
     Making one ``active`` goes through :func:`promote`."""
-    if status is not None and status not in STATUSES:
-        raise TeelabError(f"model status must be one of {', '.join(STATUSES)}, got {status!r}")
-    if status == "active":
+    if status is not None and status not in VersionStatus.ALL:
+        raise TeelabError(f"model status must be one of {', '.join(VersionStatus.ALL)}, got {status!r}")
+    if status == VersionStatus.ACTIVE:
         raise TeelabError("use promote() to make a version active")
     with ws.write() as session:
         row = session.scalar(select(ModelVersion).where(ModelVersion.name == name))

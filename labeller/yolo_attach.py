@@ -20,6 +20,7 @@ from __future__ import annotations
 from sqlalchemy import update
 
 from common.clock import utcnow
+from common.status import ImageStatus, Review
 from db.models import Image, ImageTask
 from labeller import audit, geometry
 from labeller.coco_reader import ImageLabels, PendingShape
@@ -27,7 +28,6 @@ from labeller.locks import free_for
 from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records
 from labeller.schema import TaskDef
 from labeller.shapes import new_label, new_shape
-from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 
 # A YOLO polygon is the stored shape it was written from above this IoU. Written with six
@@ -73,21 +73,18 @@ def attach(ws: Workspace, image_id: int, task: TaskDef, labels: ImageLabels) -> 
         if problems:
             session.rollback()
             return "refused", "; ".join(problems)
-        before = audit.image_snapshot(session, image)
-        _write(ws, image, task, labels.shapes, targets, session)
-        if flag is None:
-            session.add(ImageTask(image_id=image.id, task_id=ws.catalog.task_ids[task.name],
-                                  labelled=True))
-        else:
-            flag.labelled = True
-        session.flush()
-        session.expire(image, ["shapes", "task_states"])
-        if all(s.labelled for s in image.task_states) and \
-                len(image.task_states) == len(ws.schema.tasks):
-            image.status = "reviewed"
-        old, new = audit.diff(before, audit.image_snapshot(session, image))
-        refresh_image(session, ws, image)
-        audit.record(session, USER, "import", image, image.version - 1, old, new)
+        with audit.audited_change(session, ws, image, USER, "import"):
+            _write(ws, image, task, labels.shapes, targets, session)
+            if flag is None:
+                session.add(ImageTask(image_id=image.id, task_id=ws.catalog.task_ids[task.name],
+                                      labelled=True))
+            else:
+                flag.labelled = True
+            session.flush()
+            session.expire(image, ["task_states"])
+            if all(s.labelled for s in image.task_states) and \
+                    len(image.task_states) == len(ws.schema.tasks):
+                image.status = ImageStatus.REVIEWED
     return "attached", ""
 
 
@@ -168,9 +165,9 @@ def _write(ws: Workspace, image: Image, task: TaskDef, pending: list[PendingShap
     for shape, target in zip(pending, targets, strict=True):
         class_id = catalog.class_by_index[(task.name, shape.class_index)]
         if task.owns_shapes:
-            row = new_shape(image, task_id, shape.rings, source=USER, status="accepted",
+            row = new_shape(image, task_id, shape.rings, source=USER, status=Review.ACCEPTED,
                             parent_id=target)
         else:
             row = by_id[target]
-        new_label(row, task_id, class_id, source=USER, status="accepted")
+        new_label(row, task_id, class_id, source=USER, status=Review.ACCEPTED)
     session.flush()

@@ -8,7 +8,6 @@ names or shapes do not fit, naming them.
 
 from __future__ import annotations
 
-import os
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from common.errors import TeelabError
-from common.files import read_json, write_json_atomic
+from common.files import atomic_path, copy_atomic, read_json, write_json_atomic
 from model.net.backbone import build_backbone
 from model.net.build import build_branch
 from model.net.multitask import MultiTaskModel
@@ -52,11 +51,8 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
         if half and value.is_floating_point():
             value = value.half()
         tensors[name] = value.contiguous().clone()
-    tmp = weights_path.with_name(f".{weights_path.name}.tmp")
-    save_file(tensors, str(tmp), metadata={"format": FORMAT})
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, weights_path)
+    with atomic_path(weights_path) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": FORMAT})
     meta = dict(meta or {})
     document = {
         "format": FORMAT,
@@ -75,6 +71,20 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
     }
     write_json_atomic(json_path, document)
     return weights_path, json_path
+
+
+def copy_checkpoint(src: str | Path, dst: str | Path, meta: dict | None = None) -> tuple[Path, Path]:
+    """Copies the pair ``src`` to ``dst``: the weights, then the JSON (with ``meta`` merged
+    in), each atomically. A reader sees the old pair, no pair, or the whole new one."""
+    src_weights, src_json = checkpoint_paths(src)
+    dst_weights, dst_json = checkpoint_paths(dst)
+    dst_weights.parent.mkdir(parents=True, exist_ok=True)
+    copy_atomic(src_weights, dst_weights)
+    if meta:
+        write_json_atomic(dst_json, {**read_json(src_json), **meta})
+    else:
+        copy_atomic(src_json, dst_json)
+    return dst_weights, dst_json
 
 
 def read_meta(path: str | Path) -> dict:

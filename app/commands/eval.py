@@ -55,7 +55,7 @@ def _evaluate_weights(args: argparse.Namespace, out: Path | None = None) -> dict
     conf 0.001 and the 100 best per image: mAP wants the low-score tail, and COCOeval
     counts 100 detections per image. ``teelab predict`` uses the same settings.
     """
-    from app.commands.predict import predictor_from_args
+    from app.argtypes import predictor_from_args
     from model.eval.evaluate import evaluate_model
 
     predictor = predictor_from_args(args)

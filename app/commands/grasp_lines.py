@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import cv2
 from tqdm import tqdm
 
-from app.commands.predict import predictor_from_args
+from app.argtypes import predictor_from_args
 from common.errors import TeelabError
+from common.files import write_text_atomic
 from labeller.grasp import garments_from_predictions, load_profile, propose
 from model.data.data_index import warn_skipped
 
@@ -56,9 +56,8 @@ def write_grasp_lines(args: argparse.Namespace, folder: Path, paths: list[Path])
     if not lines:
         raise TeelabError(f"{folder}: none of the {len(paths)} images could be read")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
-    os.replace(tmp, args.out)  # a robot reading FILE never sees half of it
+    # Atomic: a robot reading FILE never sees half of it.
+    write_text_atomic(args.out, "".join(line + "\n" for line in lines))
     summary = {"out": str(args.out), "images": len(lines), "action": action, "proposals": proposals}
     print(json.dumps(summary) if args.json else
           f"{action}: {proposals} proposals on {len(lines)} images -> {args.out}")

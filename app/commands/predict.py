@@ -11,7 +11,13 @@ import json
 import time
 from pathlib import Path
 
-from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
+from app.argtypes import (
+    add_prediction_arguments,
+    comma_list,
+    image_size,
+    positive_int,
+    predictor_from_args,
+)
 from app.console import data_warnings_on_stderr
 from common.errors import TeelabError
 from model.data import dataset_folder as df
@@ -56,22 +62,6 @@ def check_out(out: Path, force: bool) -> None:
         raise TeelabError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise TeelabError(f"{out}: folder is not empty (use --force to write into it)")
-
-
-def predictor_from_args(args: argparse.Namespace):
-    """The Predictor that ``--weights``, ``--conf`` and the like ask for (``eval`` too);
-    a task named by ``--tasks`` that the checkpoint lacks is a one-line error."""
-    from model.predictor import Predictor
-    from model.threads import apply_thread_policy
-
-    apply_thread_policy(args.threads)
-    predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
-                          iou=args.iou, max_det=args.max_det)
-    missing = [t for t in (args.tasks or []) if t not in predictor.specs]
-    if missing:
-        raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "
-                          f"(it has: {', '.join(predictor.specs)})")
-    return predictor
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.ui.views import ALL_TASKS, REJECTED, ShapeView
+from app.ui.views import ALL_TASKS, ShapeView
+from common.status import Review
 
 MAX_SIDE = 4096
 # The overlay is only colour over the photo: a smaller copy, stretched over it, costs the
@@ -142,7 +143,7 @@ def render_overlay(shapes: Sequence[ShapeView], task: str, classes: dict[str, Se
         lut = np.zeros((len(shapes) + 1, 4), dtype=np.uint8)
         for index, shape in enumerate(shapes):
             label = shape.label(task)
-            if label is None or label.status == REJECTED:
+            if label is None or label.status == Review.REJECTED:
                 continue
             alpha = PROPOSAL_ALPHA if label.is_proposal else FILL_ALPHA
             lut[index + 1] = (*class_color(classes[task], label.class_name), alpha)
@@ -156,7 +157,7 @@ def render_overlay(shapes: Sequence[ShapeView], task: str, classes: dict[str, Se
     font = max(0.4, max(width, height) / 2200)
     for shape in shapes:
         label = shape.label(shape.task if outline_only else task)
-        if label is None or label.status == REJECTED:
+        if label is None or label.status == Review.REJECTED:
             continue
         color = (*class_color(classes.get(label.task, ()), label.class_name), 255)
         for ring in shape.rings:

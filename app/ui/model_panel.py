@@ -4,7 +4,6 @@ training curves as a uPlot chart."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from app.ui.text import as_text
 from labeller import versions
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths
+from model.train.metrics_log import metrics_path, read_metrics
 
 CURVE_COLORS = ("#e69f00", "#56b4e9", "#009e73", "#d55e00", "#cc79a7", "#0072b2")
 
@@ -36,13 +36,7 @@ class ModelSummary:
 def read_curves(metrics_file: Path, limit: int = 6) -> dict[str, list[float]]:
     """Numeric series of a run's ``metrics.jsonl`` (one JSON object per epoch)."""
     series: dict[str, list[float]] = {}
-    if not metrics_file.is_file():
-        return series
-    for line in metrics_file.read_text(encoding="utf-8").splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+    for row in read_metrics(metrics_file):
         for key, value in _flatten(row).items():
             if key != "epoch" and isinstance(value, (int, float)) and not isinstance(value, bool):
                 series.setdefault(key, []).append(float(value))
@@ -71,7 +65,7 @@ def model_summary(ws: Workspace) -> ModelSummary:
     checkpoint = active.checkpoint_path(ws)
     run_dir = ws.resolve(active.meta["run_dir"]) if active.meta.get("run_dir") else (
         checkpoint.parent if checkpoint is not None else None)
-    curves = read_curves(run_dir / "metrics.jsonl") if run_dir is not None else {}
+    curves = read_curves(metrics_path(run_dir)) if run_dir is not None else {}
     reason = model_unusable(ws, active)
     return ModelSummary(active.name, status=active.status,
                         map50=map50_per_task(active.metrics, ws.schema.names), curves=curves,

@@ -26,6 +26,7 @@ from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
 from common.errors import TeelabError
+from common.status import RunStatus
 from labeller import exporter, locks, queue, versions
 from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
@@ -38,9 +39,9 @@ RUN_POLL_S = 2.0
 def run_status_line(run: retrain.RunInfo) -> str:
     """One line on a retrain run for the model panel."""
     progress = run.progress
-    if run.status == "failed":
+    if run.status == RunStatus.FAILED:
         return f"Run {run.id} failed: {run.error or 'no reason given'}"
-    if run.status == "finished":
+    if run.status == RunStatus.FINISHED:
         verdict = progress.get("reason") or ("promoted" if progress.get("promoted") else "")
         return f"Run {run.id} finished: {run.result_version or ''} {verdict}".strip()
     phase = progress.get("phase", run.status)
@@ -183,14 +184,14 @@ class Hub:
     def run_changed(self, run: retrain.RunInfo) -> None:
         """A run appeared, finished or failed: tell every annotator, refresh the panels."""
         text = run_status_line(run)
-        color = {"finished": "green", "failed": "red"}.get(run.status, "blue")
+        color = {RunStatus.FINISHED: "green", RunStatus.FAILED: "red"}.get(run.status, "blue")
         summary = model_summary(self.ws)
         with self.lock:
             sessions = list(self.sessions.values())
         for session in sessions:
             session.model_panel.set_status(text, 100.0 * run.fraction)
             session.model_panel.show(summary)
-            if run.status in ("finished", "failed"):
+            if run.status in (RunStatus.FINISHED, RunStatus.FAILED):
                 session.notify(f"Retrain run {run.id} {run.status}", text, color)
 
     def export(self, session: AnnotatorSession, name: str, fmt: str, reviewed_only: bool) -> None:

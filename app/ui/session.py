@@ -28,7 +28,7 @@ from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
 from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
 from app.ui.model_panel import ModelPanel
-from app.ui.queue import QueuePanel, QueueWalker
+from app.ui.queue_panel import QueuePanel, QueueWalker
 from app.ui.text import as_text
 from app.ui.views import ALL_TASKS, ImageView, ShapeView
 from common.errors import TeelabError

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-PROPOSED = "proposed"
-REJECTED = "rejected"
+from common.status import Review
+
 ALL_TASKS = "all"
 
 
@@ -28,7 +28,7 @@ class LabelView:
 
     @property
     def is_proposal(self) -> bool:
-        return self.status == PROPOSED
+        return self.status == Review.PROPOSED
 
 
 @dataclass

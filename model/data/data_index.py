@@ -1,6 +1,6 @@
 """Reads a dataset folder (DESIGN section 3) into picklable per-image records.
 
-One :class:`ImageRecord` per image of the chosen split holds, per task, whether the image
+One :class:`IndexedImage` per image of the chosen split holds, per task, whether the image
 is labelled for it and its :class:`~model.data.label_geometry.Label` list. A task whose file is
 missing, an image that a task file does not list, and an image entry with
 ``"labelled": false`` are all "not labelled" for that task. Images that cannot be read
@@ -36,7 +36,7 @@ def warn_skipped(path: Path | str, reason: str) -> None:
 
 
 @dataclass
-class ImageRecord:
+class IndexedImage:
     """One image and its labels per task, in original pixels."""
 
     file_name: str
@@ -146,7 +146,7 @@ def _task_tables(folder: Path, spec: TaskSpec):
     return images, labels
 
 
-def index_dataset(folder: Path, specs: list[TaskSpec], split: str | None = "train") -> list[ImageRecord]:
+def index_dataset(folder: Path, specs: list[TaskSpec], split: str | None = "train") -> list[IndexedImage]:
     """Every readable image of ``split`` ("all" or None: every split) with its labels per task."""
     folder = Path(folder)
     df.check_dataset_folder(folder)
@@ -173,7 +173,7 @@ def index_dataset(folder: Path, specs: list[TaskSpec], split: str | None = "trai
         if problem:
             warn_skipped(path, problem)
             continue
-        record = ImageRecord(file_name=name, path=str(path), image_id=int(image["id"]),
+        record = IndexedImage(file_name=name, path=str(path), image_id=int(image["id"]),
                              width=int(image.get("width", 0)), height=int(image.get("height", 0)),
                              split=df.image_split(image))
         for task, table in tables.items():
@@ -184,7 +184,7 @@ def index_dataset(folder: Path, specs: list[TaskSpec], split: str | None = "trai
     return records
 
 
-def garment_boxes(folder: Path, garment_task: str, records: list[ImageRecord],
+def garment_boxes(folder: Path, garment_task: str, records: list[IndexedImage],
                   exclude_classes: tuple[str, ...] = ()) -> dict[str, list[tuple[int, np.ndarray]]]:
     """Per file name, ``(annotation id, xyxy box)`` of each garment in ``garment_task``'s file."""
     path = df.task_file(folder, garment_task)

@@ -39,7 +39,7 @@ from model.data.augment import (
     scale_shift,
     warp_image,
 )
-from model.data.data_index import ImageRecord, garment_boxes, index_dataset, warn_skipped
+from model.data.data_index import IndexedImage, garment_boxes, index_dataset, warn_skipped
 from model.data.label_geometry import place_labels
 from model.data.letterbox import PAD_VALUE, letterbox_bgr
 from model.net.tasks import TaskSpec
@@ -62,7 +62,7 @@ class _SampleDataset(Dataset):
     # The one task a cropped view is labelled for (None: views are never cropped).
     parts_task: str | None = None
 
-    def __init__(self, records: list[ImageRecord], views: list[View], specs: list[TaskSpec],
+    def __init__(self, records: list[IndexedImage], views: list[View], specs: list[TaskSpec],
                  imgsz: int, augment: AugmentConfig | None, seed: int) -> None:
         if imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {imgsz}")

@@ -34,10 +34,11 @@ from tqdm import tqdm
 
 from common.errors import TeelabError
 from model.threads import apply_thread_policy
-from model.train.curves import draw_curves, read_metrics
+from model.train.curves import draw_curves
 from model.train.distributed import Rank, init_from_env, pick_device, shutdown
 from model.train.ema import ModelEMA
 from model.train.interrupt import StepBoundaryInterrupt
+from model.train.metrics_log import append_metrics, read_metrics
 from model.train.schedule import learning_rate
 from model.train.train_state import load_optimizer, save_optimizer
 
@@ -149,7 +150,7 @@ def train(config: TrainConfig, on_progress: Progress | None = None,
     val split. Every epoch's folder must hold as many images as the first, so that the
     learning-rate schedule holds.
     """
-    from model.train.trainer_parts import Session
+    from model.train.trainer_parts import TrainingSetup
 
     if config.optimizer not in DEFAULT_LR:
         raise TeelabError(f"optimizer must be adamw or sgd, got {config.optimizer!r}")
@@ -163,8 +164,8 @@ def train(config: TrainConfig, on_progress: Progress | None = None,
         raise TeelabError("fresh scenes every epoch (--fresh) are not supported under torchrun")
     try:
         first = epoch_data(_first_epoch(config)) if epoch_data is not None else None
-        session = Session.open(config, device, rank, train_folder=first)
-        return _Run(config, session, on_progress, epoch_data, first).run()
+        setup = TrainingSetup.open(config, device, rank, train_folder=first)
+        return _Run(config, setup, on_progress, epoch_data, first).run()
     finally:
         shutdown(rank)
 
@@ -181,19 +182,19 @@ def _first_epoch(config: TrainConfig) -> int:
 class _Run:
     """One call of :func:`train`: the loop's state between epochs."""
 
-    def __init__(self, config: TrainConfig, session, on_progress: Progress | None,
+    def __init__(self, config: TrainConfig, setup, on_progress: Progress | None,
                  epoch_data: EpochData | None = None, folder: Path | None = None) -> None:
-        self.config, self.session, self.on_progress = config, session, on_progress
+        self.config, self.setup, self.on_progress = config, setup, on_progress
         self.epoch_data, self.folder = epoch_data, folder
-        self.rank: Rank = session.rank
+        self.rank: Rank = setup.rank
         self.out = Path(config.out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.optimizer = make_optimizer(session.model, config)
-        self.ema = ModelEMA(session.model, tau=max(100.0, len(session.loader) * 2.0))
-        self.steps_per_epoch = len(session.loader)
+        self.optimizer = make_optimizer(setup.model, config)
+        self.ema = ModelEMA(setup.model, tau=max(100.0, len(setup.loader) * 2.0))
+        self.steps_per_epoch = len(setup.loader)
         self.total_steps = self.steps_per_epoch * config.epochs
         self.warmup = min(round(config.warmup_epochs * self.steps_per_epoch), self.total_steps // 2)
-        self.use_amp = session.device.type == "cuda"
+        self.use_amp = setup.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
         self.start_epoch, self.best_score, self.metrics = 0, -1.0, {}
         self.epochs_done, self.digests = 0, []
@@ -206,11 +207,11 @@ class _Run:
     def _resume(self) -> None:
         if not (self.out / "last.optim.json").exists():
             raise TeelabError(f"{self.out}: nothing to resume (no last.optim.json)")
-        extra = load_optimizer(self.optimizer, self.out / "last.optim", self.session.core)
+        extra = load_optimizer(self.optimizer, self.out / "last.optim", self.setup.core)
         self.start_epoch, self.best_score = extra["epoch"] + 1, extra["best_score"]
         self.epochs_done = self.start_epoch
         self.ema.updates = extra["ema_updates"]
-        self.ema.module.load_state_dict(self.session.load_weights(self.out / "last").state_dict())
+        self.ema.module.load_state_dict(self.setup.load_weights(self.out / "last").state_dict())
         if self.start_epoch >= self.config.epochs:
             raise TeelabError(f"{self.out}: already trained {self.start_epoch} of "
                               f"{self.config.epochs} epochs; raise --epochs to go on")
@@ -247,22 +248,22 @@ class _Run:
 
     def _train_epoch(self, epoch: int) -> tuple[dict, bool]:
         """One pass over the loader; returns the mean loss parts per task and whether to stop."""
-        config, session = self.config, self.session
+        config, setup = self.config, self.setup
         if self.epoch_data is not None:
             folder = self.epoch_data(epoch)
             if folder != self.folder or epoch > 0:  # the same path holds new scenes each epoch
-                session.use_training_folder(folder)
+                setup.use_training_folder(folder)
             self.folder = folder
-        session.set_epoch(epoch)
-        session.model.train()
+        setup.set_epoch(epoch)
+        setup.model.train()
         sums: dict[str, dict[str, float]] = {}
         steps, stop, lr = 0, False, 0.0
-        bar = tqdm(session.loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch",
+        bar = tqdm(setup.loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch",
                    disable=not self.rank.is_main, leave=False)
         for batch in bar:
             lr = learning_rate(self.step, self.total_steps, config.base_lr, self.warmup,
                                config.schedule)
-            loss_value, parts = self._step(session.to_device(batch), lr)
+            loss_value, parts = self._step(setup.to_device(batch), lr)
             self.step, steps = self.step + 1, steps + 1
             for task, components in parts.items():
                 bucket = sums.setdefault(task, {})
@@ -280,9 +281,9 @@ class _Run:
     def _step(self, batch: dict, lr: float) -> tuple[float, dict]:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        with torch.autocast(self.session.device.type, enabled=self.use_amp):
-            outputs = self.session.model(batch["images"])
-        total, parts = self.session.loss(outputs, batch)
+        with torch.autocast(self.setup.device.type, enabled=self.use_amp):
+            outputs = self.setup.model(batch["images"])
+        total, parts = self.setup.loss(outputs, batch)
         loss_value = float(total.detach())
         if not math.isfinite(loss_value):
             raise TeelabError(f"the loss became {loss_value} at step {self.step + 1}; "
@@ -290,10 +291,10 @@ class _Run:
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(total).backward()
         self.scaler.unscale_(self.optimizer)
-        nn.utils.clip_grad_norm_(self.session.model.parameters(), self.config.grad_clip)
+        nn.utils.clip_grad_norm_(self.setup.model.parameters(), self.config.grad_clip)
         self.scaler.step(self.optimizer)
         self.scaler.update()
-        self.ema.update(self.session.model)
+        self.ema.update(self.setup.model)
         return loss_value, parts
 
     def _report(self, epoch: int, loss_value: float) -> None:
@@ -307,7 +308,7 @@ class _Run:
     def _check_ranks_agree(self) -> None:
         """Every rank's parameters must be the same after the last step (DDP kept them in sync)."""
         digests: list[str | None] = [None] * self.rank.world_size
-        dist.all_gather_object(digests, parameter_digest(self.session.core))
+        dist.all_gather_object(digests, parameter_digest(self.setup.core))
         self.digests = digests
         if len(set(digests)) != 1:
             raise TeelabError(f"DDP ranks disagree on the weights after step {self.step}")
@@ -318,30 +319,28 @@ class _Run:
                "time_s": round(time.monotonic() - self.started, 2)}
         validated = (epoch + 1) % config.val_every == 0 or final
         if validated:
-            self.metrics = self.session.validate(self.ema.module, config.val_images)
+            self.metrics = self.setup.validate(self.ema.module, config.val_images)
             row["val"] = {t: {"segm_map": m.get("segm", {}).get("map", 0.0),
                               "segm_map50": m.get("segm", {}).get("map50", 0.0),
                               "bbox_map": m.get("bbox", {}).get("map", 0.0),
                               "bbox_map50": m.get("bbox", {}).get("map50", 0.0)}
                           for t, m in self.metrics.get("tasks", {}).items()}
-        with open(self.out / "metrics.jsonl", "a", encoding="utf-8") as handle:
-            handle.write(json.dumps(row) + "\n")
-        draw_curves(read_metrics(self.out / "metrics.jsonl"), self.out / "curves.png")
+        draw_curves(read_metrics(append_metrics(self.out, row)), self.out / "curves.png")
         score = mean_mask_map(self.metrics) if validated else self.best_score
         if score > self.best_score or not (self.out / "best.json").exists():
             self.best_score = max(score, self.best_score)
-            self.session.save(self.ema.module, self.out / "best", self.metrics, epoch + 1,
+            self.setup.save(self.ema.module, self.out / "best", self.metrics, epoch + 1,
                               self._run_info())
         self._save_last(epoch + 1)
 
     def _save_last(self, epochs_done: int) -> None:
         """The EMA weights as ``last``, then the raw weights and optimiser for ``--resume``."""
-        self.session.save(self.ema.module, self.out / "last", self.metrics, epochs_done,
+        self.setup.save(self.ema.module, self.out / "last", self.metrics, epochs_done,
                           self._run_info())
         save_optimizer(self.optimizer, self.out / "last.optim",
                        {"epoch": epochs_done - 1, "best_score": self.best_score,
                         "ema_updates": self.ema.updates, "step": self.step,
-                        "config": self.config.to_json()}, model=self.session.core)
+                        "config": self.config.to_json()}, model=self.setup.core)
 
     def _run_info(self) -> dict:
         return {"steps": self.step, "world_size": self.rank.world_size,
@@ -350,8 +349,8 @@ class _Run:
 
     def _final_eval(self) -> None:
         """Scores ``best`` on the whole val split (the per-epoch check saw a part of it)."""
-        best = self.session.load_weights(self.out / "best")
+        best = self.setup.load_weights(self.out / "best")
         meta = json.loads((self.out / "best.json").read_text())
-        self.metrics = self.session.validate(best, None)
-        self.session.save(best, self.out / "best", self.metrics, meta.get("epoch", 0),
+        self.metrics = self.setup.validate(best, None)
+        self.setup.save(best, self.out / "best", self.metrics, meta.get("epoch", 0),
                           {**meta.get("run", {}), "val_scope": "all val images"})

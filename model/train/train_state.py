@@ -9,20 +9,16 @@ checkpoints hold the EMA weights; resuming from the raw ones continues the very 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from common.files import atomic_path
+from model.checkpoint import checkpoint_paths
+
 _OPTIM, _MODEL = "optim/", "model/"
-
-
-def state_paths(path: Path) -> tuple[Path, Path]:
-    """``NAME`` -> (NAME.safetensors, NAME.json); a dot inside NAME is kept (``last.optim``)."""
-    path = Path(path)
-    return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
 
 
 def save_optimizer(optimizer: torch.optim.Optimizer, path: Path, extra: dict,
@@ -42,20 +38,18 @@ def save_optimizer(optimizer: torch.optim.Optimizer, path: Path, extra: dict,
             tensors[_MODEL + name] = value.detach().contiguous().cpu().clone()
     groups = [{k: v for k, v in group.items() if k != "params"} | {"params": group["params"]}
               for group in state["param_groups"]]
-    tensors_path, json_path = state_paths(path)
-    tmp_tensors = tensors_path.with_name(f".{tensors_path.name}.tmp")
-    tmp_json = json_path.with_name(f".{json_path.name}.tmp")
-    save_file(tensors, str(tmp_tensors))
-    tmp_json.write_text(json.dumps({"scalars": scalars, "param_groups": groups, "extra": extra}))
-    os.replace(tmp_tensors, tensors_path)
-    os.replace(tmp_json, json_path)
+    tensors_path, json_path = checkpoint_paths(path)
+    # The inner block ends first: the tensors are in place before the JSON that names them.
+    with atomic_path(json_path) as tmp_json, atomic_path(tensors_path) as tmp_tensors:
+        save_file(tensors, str(tmp_tensors))
+        tmp_json.write_text(json.dumps({"scalars": scalars, "param_groups": groups, "extra": extra}))
 
 
 def load_optimizer(optimizer: torch.optim.Optimizer, path: Path,
                    model: nn.Module | None = None) -> dict:
     """Restores what :func:`save_optimizer` wrote (and the raw weights into ``model`` when
     both are there); returns its ``extra`` dict."""
-    tensors_path, json_path = state_paths(path)
+    tensors_path, json_path = checkpoint_paths(path)
     meta = json.loads(json_path.read_text())
     tensors = load_file(str(tensors_path))
     state: dict[int, dict] = {}
@@ -76,7 +70,7 @@ def load_optimizer(optimizer: torch.optim.Optimizer, path: Path,
 
 def saved_epoch(path: Path) -> int:
     """The 0-based epoch that the state at ``path`` finished (-1 when there is none)."""
-    json_path = state_paths(path)[1]
+    json_path = checkpoint_paths(path)[1]
     if not json_path.is_file():
         return -1
     return int(json.loads(json_path.read_text()).get("extra", {}).get("epoch", -1))

@@ -43,7 +43,9 @@ def augment_config(name: str) -> AugmentConfig:
 
 
 @dataclass
-class Session:
+class TrainingSetup:
+    """What one run trains with, opened from its config: the model, loss, loader and tasks."""
+
     config: object
     device: torch.device
     rank: Rank
@@ -56,7 +58,7 @@ class Session:
     tasks: list[str]  # the tasks this run trains and validates
 
     @classmethod
-    def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> Session:
+    def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
         """``train_folder`` (default: ``config.data``) gives the training split; validation is
         always ``config.data``'s ``val`` split."""
         present = check_dataset_folder(config.data)

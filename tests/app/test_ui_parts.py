@@ -11,7 +11,7 @@ from app.ui.drawing import flat_ring, nearest_on_edges
 from app.ui.export_panel import export_name, result_markdown
 from app.ui.hotkeys import CAMERA_KEYS, HOTKEYS, help_markdown
 from app.ui.model_panel import map50_per_task, read_curves
-from app.ui.queue import progress_markdown
+from app.ui.queue_panel import progress_markdown
 from app.ui.server import check_bind
 from app.ui.store_views import pile_top_first
 from app.ui.views import ImageView, LabelView, ShapeView

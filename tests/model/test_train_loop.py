@@ -22,8 +22,8 @@ from app.cli import main
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.data.data_index import specs_from_folder
 from model.net.build import build_model
-from model.train.curves import read_metrics
 from model.train.loop import TrainConfig, parameter_digest, train
+from model.train.metrics_log import read_metrics
 from tests.conftest import REPO
 from tests.dataset_factory import make_dataset
 

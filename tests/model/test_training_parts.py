@@ -6,8 +6,9 @@ import pytest
 import torch
 from torch import nn
 
-from model.train.curves import draw_curves, read_metrics
+from model.train.curves import draw_curves
 from model.train.ema import ModelEMA
+from model.train.metrics_log import read_metrics
 from model.train.schedule import learning_rate
 
 
