@@ -26,6 +26,19 @@ def run_teelab(*args: str, cwd: Path | None = None, timeout: float = 600,
                           env={**os.environ, **(env or {})})
 
 
+def teelab_here(capsys, *args) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of ``teelab ARGS`` run in this process, which spares a
+    torch import per case; argparse's own errors exit through SystemExit."""
+    from app.cli import main
+
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 @pytest.fixture
 def teelab():
     return run_teelab

@@ -2,9 +2,8 @@ import json
 
 import pytest
 
-from app.cli import main
 from common.files import write_json_atomic
-from tests.conftest import run_teelab
+from tests.conftest import run_teelab, teelab_here
 from tests.dataset_factory import make_dataset
 from tests.model.test_evaluate import as_predictions, direct_cocoeval
 
@@ -36,19 +35,9 @@ def test_eval_json_agrees_with_plain_cocoeval(folders):
             assert set(scores["per_class"]) and all(set(v) == {"map50", "map"} for v in scores["per_class"].values())
 
 
-def _main(capsys, *args):
-    """The CLI in-process (argparse errors exit through SystemExit): (code, stdout, stderr)."""
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
 def test_eval_prints_a_table(folders, capsys):
     gt, pred, _, _ = folders
-    code, out, err = _main(capsys, "eval", "--data", gt, "--predictions", pred, "--split", "all",
+    code, out, err = teelab_here(capsys, "eval", "--data", gt, "--predictions", pred, "--split", "all",
                            "--tasks", "parts")
     assert code == 0, err
     assert "parts: 6 images" in out and "top-half" in out and "mask mAP50-95" in out
@@ -68,12 +57,12 @@ def test_bad_input_is_one_line_and_exit_2(folders, tmp_path, capsys):
     _, pred, _, _ = folders
     no_images = tmp_path / "no-images"
     no_images.mkdir()
-    _one_error_line(_main(capsys, "eval", "--data", no_images, "--predictions", pred), "no images/")
+    _one_error_line(teelab_here(capsys, "eval", "--data", no_images, "--predictions", pred), "no images/")
     (no_images / "images").mkdir()
-    _one_error_line(_main(capsys, "eval", "--data", no_images, "--predictions", pred), "no task file")
-    _one_error_line(_main(capsys, "eval", "--data", no_images, "--weights", "x", "--imgsz", "100"),
+    _one_error_line(teelab_here(capsys, "eval", "--data", no_images, "--predictions", pred), "no task file")
+    _one_error_line(teelab_here(capsys, "eval", "--data", no_images, "--weights", "x", "--imgsz", "100"),
                     "multiple of 32")
-    _one_error_line(_main(capsys, "eval", "--data", no_images, "--weights", tmp_path / "x.safetensors"),
+    _one_error_line(teelab_here(capsys, "eval", "--data", no_images, "--weights", tmp_path / "x.safetensors"),
                     "x.json not found")
     # The same through a real process: one line on stderr, exit 2.
     done = run_teelab("eval", "--data", no_images, "--predictions", pred)

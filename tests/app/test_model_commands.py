@@ -8,18 +8,7 @@ import json
 
 import pytest
 
-from app.cli import main
-from tests.conftest import run_teelab
-
-
-def teelab_here(capsys, *args):
-    """(exit code, stdout, stderr) of ``teelab ARGS`` run in this process."""
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+from tests.conftest import run_teelab, teelab_here
 
 
 @pytest.mark.parametrize("scale,params,gflops", [("n", 3_409_968, 12.6), ("s", 11_821_056, 42.6)])

@@ -7,7 +7,6 @@ import shutil
 import pytest
 
 from app import retrain
-from app.cli import main
 from common.errors import TeelabError
 from labeller import training_runs as runs
 from labeller.importer import import_source
@@ -16,16 +15,8 @@ from labeller.workspace import Workspace
 from model.checkpoint import save_checkpoint
 from model.net.build import build_model
 from model.net.tasks import TaskSpec
+from tests.conftest import teelab_here
 from tests.store_datasets import make_dataset
-
-
-def teelab_here(capsys, *args):
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture

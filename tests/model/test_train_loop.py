@@ -24,7 +24,7 @@ from model.data.data_index import specs_from_folder
 from model.net.build import build_model
 from model.train.loop import TrainConfig, parameter_digest, train
 from model.train.metrics_log import read_metrics
-from tests.conftest import REPO
+from tests.conftest import REPO, teelab_here
 from tests.dataset_factory import make_dataset
 
 torch.set_num_threads(1)
@@ -147,11 +147,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, problem, fragment):
         args += ["--tasks", "state,sleeves"]
     if problem == "imgsz":
         args[-1] = "100"
-    try:
-        code = main(args)
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    err = capsys.readouterr().err.strip().splitlines()
+    code, _, err = teelab_here(capsys, *args)
+    err = err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith("teelab: error:") and fragment in err[0]
     assert not (tmp_path / "run" / "last.json").exists()
