@@ -6,7 +6,6 @@ UI never waits on it; the run writes its progress to its training-run row.
     run = retrain.request_retrain(ws, user="ann")   # RunInfo, or raises retrain.RetrainBusy
     retrain.run_status(ws)                          # the newest run (dead ones marked failed)
     retrain.schedule_tick(ws)                       # starts a run when the schedule says so
-    retrain.promote_version(ws, "v3")               # promote/roll back, then pre-annotate
 
 Settings live in ``retrain.json`` in the workspace folder (:class:`RetrainSettings`).
 """
@@ -26,13 +25,13 @@ from labeller import training_runs as runs
 from labeller.promotion import DEFAULT_THRESHOLD
 from labeller.shapes import utcnow
 from labeller.training_runs import RetrainBusy, RunInfo
-from labeller.versions import VersionRecord, active_model_version, promote
+from labeller.versions import active_model_version
 from labeller.workspace import Workspace
 from model.dataset_folder import write_json_atomic
 from model.errors import TeelabError
 
 __all__ = ["RetrainBusy", "RetrainSettings", "RunInfo", "ScheduleState", "cancel_run",
-           "load_settings", "promote_version", "request_retrain", "run_status",
+           "load_settings", "request_retrain", "run_status",
            "save_settings", "schedule_state", "schedule_tick", "RetrainScheduler"]
 
 SETTINGS_FILE = "retrain.json"
@@ -166,22 +165,6 @@ def cancel_run(ws: Workspace) -> RunInfo | None:
     except ProcessLookupError:
         pass
     return current
-
-
-def promote_version(ws: Workspace, name: str, preannotate: bool = True) -> VersionRecord:
-    """Makes ``name`` active (a promotion or a roll-back) and, in the background,
-    pre-annotates the unreviewed images with it. Human labels are never touched."""
-    record = promote(ws, name)
-    if preannotate:
-        command = [sys.executable, "-m", "app.cli", "models", "preannotate", name,
-                   "--workspace", str(ws.path)]
-        with open(ws.runs_dir / f"preannotate-{name}.log", "ab") as log:
-            child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                     env=_child_env(ws), stdin=subprocess.DEVNULL,
-                                     start_new_session=True)
-        with _children_lock:
-            _children[child.pid] = child
-    return record
 
 
 # -- the schedule ------------------------------------------------------------------------

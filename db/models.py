@@ -119,6 +119,8 @@ class Image(Base):
     uncertainty: Mapped[float] = mapped_column(Float, default=0.0)
     n_disagreements: Mapped[int] = mapped_column(default=0)
     n_findings: Mapped[int] = mapped_column(default=0)
+    # The findings themselves: [{"kind", "shape_ids", "message"}], computed with the rest.
+    findings: Mapped[list[Any]] = mapped_column(default=list)
     error_count: Mapped[int] = mapped_column(default=0)
     summary_version: Mapped[int] = mapped_column(default=0)
     # Set by whoever builds the workspace (the demo: its best photo first); not a summary.

@@ -1,16 +1,19 @@
 """Checks across tasks that no single-task tool makes: parts against garments, layers
 against overlaps, the state head's mask against the layer head's, and states against parts.
 
+Pure: one image's shapes in, findings out. The summary computes them at every write and
+the image row keeps them (:func:`labeller.summary.refresh_image`); readers read those.
+
 Masks are visible regions, so an ``occluded`` garment meets the garment on top of it at
 an edge rather than overlapping it: "overlaps" below means overlaps or touches.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from itertools import combinations
 
 from labeller import geometry
+from labeller.finding import Finding
 from labeller.records import ShapeRecord
 from labeller.schema import Schema
 
@@ -25,13 +28,6 @@ OVERLAP_MIN = 0.02
 TABLE = "table"
 FLAT = "flat"
 SLEEVE = "sleeve"
-
-
-@dataclass(frozen=True)
-class Finding:
-    kind: str
-    shape_ids: tuple[int, ...]
-    message: str
 
 
 KINDS = ("part_outside_garment", "occluded_not_covered", "top_covered", "state_layer_mismatch",
@@ -135,28 +131,3 @@ def _layer_findings(garments: list[ShapeRecord], garment_task: str,
                                     f"garments {a.id} and {b.id} overlap and are both marked "
                                     "top; one of them covers the other"))
     return findings
-
-
-def check_image(ws, image_id: int) -> list[Finding]:
-    """The findings on one stored image."""
-    from labeller.records import load_image
-
-    record = load_image(ws, image_id)
-    parts = ws.schema.parts_task
-    return find_issues(record.shapes, ws.schema,
-                       parts_labelled=bool(parts) and record.labelled.get(parts.name, False))
-
-
-def check_store(ws) -> dict[int, list[Finding]]:
-    """Findings per image, for every image that has any."""
-    from tqdm import tqdm
-
-    from labeller.records import image_ids
-
-    found = {}
-    for image_id in tqdm(image_ids(ws), desc="consistency", unit="img", leave=False,
-                         disable=None):
-        findings = check_image(ws, image_id)
-        if findings:
-            found[image_id] = findings
-    return found

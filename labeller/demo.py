@@ -17,6 +17,7 @@ from sqlalchemy import select
 
 from db.models import Image
 from labeller.importer import import_source
+from labeller.opening import open_workspace
 from labeller.preannotate import preannotate
 from labeller.queue import set_priorities
 from labeller.synthetic import generate_dataset
@@ -56,7 +57,7 @@ def build_demo(path: Path, db_url: str | None = None, scenes: int = 40,
     weights, meta_file = checkpoint_paths(SHIPPED_MODEL)
     if not weights.exists() or not meta_file.exists():
         raise TeelabError(f"the shipped checkpoint {weights.name} is missing from {weights.parent}")
-    ws = Workspace.open_or_create(Path(path), db_url)
+    ws = open_workspace(Path(path), db_url, create=True)
     report = DemoReport()
     report.photos_added = len(import_source(ws, DEMO_PHOTOS, "images").added)
     synth_dir = ws.runs_dir / "demo-synth"

@@ -16,7 +16,7 @@ One code path stores proposals, whether they come from the model's ``Predictor``
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -256,48 +256,88 @@ def images_to_preannotate(ws: Workspace) -> list[int]:
     return _images_to_do(ws, None, include_reviewed=False)
 
 
+def check_can_preannotate(ws: Workspace, model_version: str) -> None:
+    """Refuses a version whose checkpoint could not pre-annotate the queue, before anything
+    changes (where the queue is empty, nothing needs the checkpoint)."""
+    version = get_model_version(ws, model_version)
+    if not images_to_preannotate(ws):
+        return
+    path = version.checkpoint_path(ws)
+    if path is None:
+        raise TeelabError(f"model version {model_version} has no checkpoint to pre-annotate "
+                          "with")
+    from model.checkpoint import read_meta
+
+    read_meta(path)
+
+
+def _load_predictor(ws: Workspace, version, device: str | None):
+    path = version.checkpoint_path(ws)
+    if path is None:
+        raise TeelabError(f"model version {version.name} has no checkpoint")
+    from model.distributed import pick_device
+    from model.predictor import Predictor
+    from model.threads import apply_thread_policy
+
+    apply_thread_policy()  # the UI server or a retrain job may be using the cores
+    return Predictor(str(path), device=str(pick_device(device)))
+
+
 def preannotate(ws: Workspace, model_version: str, images: Sequence[int] | None = None,
                 predictor=None, batch_size: int = 4, include_reviewed: bool = False,
-                device: str = "cpu") -> PreannotateReport:
-    """Runs ``model_version``'s Predictor on ``images`` (default: every unreviewed image)
-    and stores its predictions as proposals. ``predictor``: anything with ``predict(list of
-    BGR arrays) -> list[dict[task, list[Instance]]]``; by default the version's checkpoint."""
-    version = get_model_version(ws, model_version)
-    if predictor is None:
-        path = version.checkpoint_path(ws)
-        if path is None:
-            raise TeelabError(f"model version {model_version} has no checkpoint")
-        from model.predictor import Predictor
-        from model.threads import apply_thread_policy
+                device: str | None = None,
+                on_progress: Callable[[int, int], None] | None = None) -> PreannotateReport:
+    """Pre-annotates the queue with ``model_version``: runs its Predictor on ``images``
+    (default: every unreviewed image) and stores the predictions as proposals, one image
+    at a time through :func:`preannotate_image`. Every caller (the UI's button, ``teelab
+    models promote`` and ``preannotate``, the retrain job, the demo) comes through here.
 
-        apply_thread_policy()  # the UI server or a retrain job may be using the cores
-        predictor = Predictor(str(path), device=device)
+    ``predictor``: anything with ``predict(list of BGR arrays) -> list[dict[task, list[
+    Instance]]]``; by default the version's checkpoint on ``device`` (default: CUDA when
+    present, else CPU), loaded only where some image needs it. ``on_progress(done, total)``
+    is called before the first batch and after each one, ``total`` counting the images that
+    need new proposals."""
+    version = get_model_version(ws, model_version)
     report = PreannotateReport(model_version=model_version)
     ids = _images_to_do(ws, images, include_reviewed)
     with ws.session() as session:
         rows = {i.id: i for i in session.scalars(select(Image).where(Image.id.in_(ids)))}
     todo = [i for i in ids if i in rows and rows[i].model_version_id != version.id]
     report.unchanged += sum(1 for i in ids if i in rows and rows[i].model_version_id == version.id)
+    if on_progress:
+        on_progress(0, len(todo))
+    if not todo:  # nothing to do: do not load the model at all
+        return report
+    predictor = predictor or _load_predictor(ws, version, device)
     for start in tqdm(range(0, len(todo), batch_size), desc=f"pre-annotate {model_version}",
                       unit="batch", leave=False, disable=None):
         chunk = todo[start:start + batch_size]
         outputs = predictor.predict([read_bgr(ws.media_path(rows[i])) for i in chunk])
         for image_id, output in zip(chunk, outputs, strict=True):
-            image = rows[image_id]
-            proposals = []
-            for task, instances in output.items():
-                if task not in ws.schema.names:
-                    report.dropped[f"{task}: not a task of this workspace"] += len(instances)
-                    continue
-                spec = ws.schema.task(task)
-                for instance in instances:
-                    proposal = _from_instance(spec, instance, image.height, image.width)
-                    if proposal is None:
-                        report.dropped[f"{task}: unusable prediction"] += 1
-                    else:
-                        proposals.append(proposal)
-            store_proposals(ws, image_id, version.id, proposals, report, include_reviewed)
+            preannotate_image(ws, rows[image_id], version.id, output, report, include_reviewed)
+        if on_progress:
+            on_progress(start + len(chunk), len(todo))
     return report
+
+
+def preannotate_image(ws: Workspace, image: Image, version_id: int, output: dict,
+                      report: PreannotateReport, include_reviewed: bool = False) -> None:
+    """The per-image step: one image's Predictor ``output`` (task -> instances) becomes its
+    proposals from model version ``version_id``. What else pre-annotation stores per image
+    belongs here."""
+    proposals = []
+    for task, instances in output.items():
+        if task not in ws.schema.names:
+            report.dropped[f"{task}: not a task of this workspace"] += len(instances)
+            continue
+        spec = ws.schema.task(task)
+        for instance in instances:
+            proposal = _from_instance(spec, instance, image.height, image.width)
+            if proposal is None:
+                report.dropped[f"{task}: unusable prediction"] += 1
+            else:
+                proposals.append(proposal)
+    store_proposals(ws, image.id, version_id, proposals, report, include_reviewed)
 
 
 def import_predictions(ws: Workspace, folder: Path, model_version: str,

@@ -1,5 +1,5 @@
-"""Plain read-only views of one image's shapes and labels, for the UI, the consistency
-checks and the summary. Nothing here talks SQL beyond loading them."""
+"""Plain read-only views of one image's shapes, labels and stored findings, for the UI, the
+consistency checks and the summary. Nothing here talks SQL beyond loading them."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from db.models import Image, ModelVersion, Shape
-from labeller.workspace import Catalog, Workspace
+from labeller.catalog import Catalog
+from labeller.finding import Finding
+from labeller.workspace import Workspace
 from model.errors import TeelabError
 
 HUMAN_STATUSES = ("accepted", "edited")
@@ -81,6 +83,7 @@ class ImageRecord:
     labelled: dict[str, bool]
     shapes: list[ShapeRecord]
     error_count: int
+    findings: list[Finding]      # as the last write computed them (labeller.summary)
 
     def shape(self, shape_id: int) -> ShapeRecord:
         for shape in self.shapes:
@@ -132,7 +135,8 @@ def image_record(session: Session, catalog: Catalog, image: Image) -> ImageRecor
         model_version=versions.get(image.model_version_id),
         labelled={catalog.task_names[s.task_id]: s.labelled for s in image.task_states},
         shapes=shape_records(load_shapes(session, image.id), catalog, versions),
-        error_count=image.error_count)
+        error_count=image.error_count,
+        findings=[Finding.from_json(stored) for stored in image.findings or []])
 
 
 def load_image(ws: Workspace, image_id: int) -> ImageRecord:

@@ -1,8 +1,10 @@
 """The per-image summary columns that the review queue reads.
 
 Every change to an image (import, edit, undo, pre-annotation) calls :func:`refresh_image`
-in its own transaction, so the queue never aggregates shapes at read time.
-Bump ``SUMMARY_VERSION`` when the rules change: workspaces recompute on open.
+in its own transaction, so the queue never aggregates shapes at read time, and opening an
+image reads its consistency findings instead of checking its shapes again.
+Bump ``SUMMARY_VERSION`` when the rules change: :func:`refresh_stale_summaries` (which
+:func:`labeller.opening.open_workspace` calls) recomputes the rows older rules wrote.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from labeller.consistency import find_issues
 from labeller.records import ShapeRecord, load_shapes, model_version_names, shape_records
 from labeller.workspace import Workspace
 
-SUMMARY_VERSION = 1
+SUMMARY_VERSION = 2  # 2: the findings themselves are kept, not only their count
 # A person's polygon that overlaps the model's by less than this is a disagreement.
 EDITED_IOU_MIN = 0.75
 BATCH = 500
@@ -68,6 +70,7 @@ def refresh_image(session: Session, ws: Workspace, image: Image,
     image.n_occluded = sum(1 for s in live if layer and s.class_of(layer) == "occluded")
     image.n_disagreements = disagreements(shapes, image.model_version_id is not None)
     image.n_findings = len(findings)
+    image.findings = [finding.to_json() for finding in findings]
     image.error_count = image.n_disagreements + image.n_findings
     image.summary_version = SUMMARY_VERSION
 
@@ -85,3 +88,13 @@ def refresh_summaries(ws: Workspace, image_ids: Sequence[int]) -> None:
                 for image in images:
                     refresh_image(session, ws, image)
             bar.update(len(chunk))
+
+
+def refresh_stale_summaries(ws: Workspace) -> int:
+    """Recomputes the summaries that an older version of the rules wrote; returns how many."""
+    with ws.session() as session:
+        stale = list(session.scalars(select(Image.id).where(
+            Image.summary_version < SUMMARY_VERSION)))
+    if stale:
+        refresh_summaries(ws, stale)
+    return len(stale)

@@ -1,8 +1,9 @@
 """A workspace folder (DESIGN section 7): the store, ``media/``, ``models/`` and ``runs/``.
 
-``Workspace.create`` makes one; ``Workspace.open`` opens one, upgrades its database to the
-newest migration, adds tasks that the schema gained, and recomputes per-image summaries
-that an older version of teelab left behind.
+``Workspace.create`` makes one (its store holding the schema's tasks); ``Workspace.open``
+connects to one and upgrades its database to the newest migration, nothing more. The
+upkeep an older workspace needs (tasks the schema gained, summaries that older rules
+computed) is :func:`labeller.opening.open_workspace`'s, which the commands call.
 """
 
 from __future__ import annotations
@@ -11,45 +12,23 @@ import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
-from sqlalchemy import select
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session
 
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
-from db.models import Image, Task, TaskClass
+from db.models import Image
+from labeller.catalog import Catalog, read_catalog, sync_schema
 from labeller.schema import Schema, load_schema
 from model.errors import TeelabError
 
 DB_FILE = "teelab.db"
 CONFIG_FILE = "workspace.json"
 FOLDERS = ("media", "models", "runs")
-
-
-@dataclass(frozen=True)
-class Catalog:
-    """Task and class ids of the store, read once when the workspace opens."""
-
-    task_ids: dict[str, int]
-    task_names: dict[int, str]
-    class_ids: dict[tuple[str, str], int]      # (task, class name) -> class id
-    class_by_index: dict[tuple[str, int], int]  # (task, 0-based index) -> class id
-    classes: dict[int, tuple[str, str, int]]    # class id -> (task, name, index)
-
-    def class_id(self, task: str, name: str) -> int:
-        try:
-            return self.class_ids[(task, name)]
-        except KeyError:
-            known = [n for (t, n) in self.class_ids if t == task]
-            raise TeelabError(f"unknown class {name!r} for task {task}; known: "
-                              f"{', '.join(known)}") from None
-
-    def class_name(self, class_id: int) -> str:
-        return self.classes[class_id][1]
 
 
 class Workspace:
@@ -62,8 +41,13 @@ class Workspace:
         self.sessions = make_sessionmaker(self.engine)
         self.schema: Schema = load_schema(self.path)
         upgrade(self.engine)
-        self.catalog = self._sync_schema()
-        self._refresh_old_summaries()
+
+    @cached_property
+    def catalog(self) -> Catalog:
+        """The store's task and class ids, read on first use (``create`` and
+        :func:`labeller.opening.open_workspace` set it when they write new ones)."""
+        with self.session() as session:
+            return read_catalog(session)
 
     # -- opening -------------------------------------------------------------------------
     @classmethod
@@ -75,7 +59,10 @@ class Workspace:
             (path / folder).mkdir(parents=True, exist_ok=True)
         config = {"db": _without_password(db_url)} if db_url else {}
         _write_private(path / CONFIG_FILE, json.dumps(config, indent=2) + "\n")
-        return cls(path, db_url or sqlite_url(path / DB_FILE))
+        ws = cls(path, db_url or sqlite_url(path / DB_FILE))
+        with ws.write() as session:  # a new store starts with the schema's tasks
+            ws.catalog = sync_schema(session, ws.schema)
+        return ws
 
     @classmethod
     def open(cls, path: Path, db_url: str | None = None) -> Workspace:
@@ -141,46 +128,6 @@ class Workspace:
     def write(self) -> Iterator[Session]:
         with write_session(self.sessions) as session:
             yield session
-
-    # -- set-up --------------------------------------------------------------------------
-    def _sync_schema(self) -> Catalog:
-        with self.write() as session:
-            tasks = {t.name: t for t in session.scalars(select(Task))}
-            for position, spec in enumerate(self.schema.tasks):
-                task = tasks.get(spec.name)
-                if task is None:
-                    task = Task(name=spec.name, type=spec.type, shapes=spec.shapes,
-                                parent_task=spec.parent, excludes=list(spec.excludes),
-                                position=position)
-                    session.add(task)
-                    tasks[spec.name] = task
-                stored = [c.name for c in task.classes]
-                if tuple(stored) != spec.classes[:len(stored)]:
-                    raise TeelabError(f"task {spec.name}: the store has classes "
-                                      f"{', '.join(stored)}; the schema may only add classes "
-                                      "after them")
-                for index in range(len(stored), len(spec.classes)):
-                    task.classes.append(TaskClass(index=index, name=spec.classes[index]))
-            session.flush()
-            rows = session.execute(select(Task.id, Task.name).order_by(Task.position, Task.id)).all()
-            class_rows = session.execute(
-                select(TaskClass.id, Task.name, TaskClass.name, TaskClass.index)
-                .join(Task, Task.id == TaskClass.task_id)).all()
-        return Catalog(
-            task_ids={name: tid for tid, name in rows},
-            task_names={tid: name for tid, name in rows},
-            class_ids={(task, name): cid for cid, task, name, _ in class_rows},
-            class_by_index={(task, index): cid for cid, task, _, index in class_rows},
-            classes={cid: (task, name, index) for cid, task, name, index in class_rows})
-
-    def _refresh_old_summaries(self) -> None:
-        from labeller.summary import SUMMARY_VERSION, refresh_summaries
-
-        with self.session() as session:
-            stale = list(session.scalars(select(Image.id).where(
-                Image.summary_version < SUMMARY_VERSION)))
-        if stale:
-            refresh_summaries(self, stale)
 
 
 def _without_password(url: str) -> str:

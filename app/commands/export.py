@@ -22,9 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labeller.exporter import export_store
-    from labeller.workspace import Workspace
+    from labeller.opening import open_workspace
 
-    with Workspace.open(args.workspace, args.db) as ws:
+    with open_workspace(args.workspace, args.db) as ws:
         report = export_store(ws, args.out, args.format, reviewed_only=args.reviewed_only,
                               force=args.force, yolo_absolute_path=args.yolo_absolute_path)
     if args.json:

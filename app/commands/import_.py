@@ -27,11 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labeller.importer import import_source
-    from labeller.workspace import Workspace
+    from labeller.opening import open_workspace
 
     if not args.src.is_dir():
         raise TeelabError(f"{args.src}: no such folder")
-    with Workspace.open_or_create(args.workspace, args.db) as ws:
+    with open_workspace(args.workspace, args.db, create=True) as ws:
         report = import_source(ws, args.src, args.format, task=args.task, split=args.split)
     if args.json:
         print(json.dumps(report.to_json(), indent=2))

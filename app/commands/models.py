@@ -68,51 +68,44 @@ def _print_versions(rows: list[dict]) -> None:
 
 
 def _preannotate(ws, name: str, device: str | None) -> dict:
-    from labeller.preannotate import PreannotateReport, images_to_preannotate, preannotate
-    from model.distributed import pick_device
+    from labeller.preannotate import preannotate
 
-    todo = images_to_preannotate(ws)
-    if not todo:  # nothing to do: do not load the model at all
-        return PreannotateReport(model_version=name).to_json()
-    return preannotate(ws, name, images=todo, device=str(pick_device(device))).to_json()
+    return preannotate(ws, name, device=device).to_json()
 
 
-def _check_loadable(ws, name: str) -> None:
-    """Refuses a version whose checkpoint cannot pre-annotate, before anything changes."""
-    from labeller.preannotate import images_to_preannotate
-    from labeller.versions import get_model_version
-    from model.checkpoint import read_meta
+def _promote(ws, args: argparse.Namespace) -> None:
+    from labeller.preannotate import check_can_preannotate
+    from labeller.versions import promote
 
-    version = get_model_version(ws, name)
-    if not images_to_preannotate(ws):
-        return
-    path = version.checkpoint_path(ws)
-    if path is None:
-        raise TeelabError(f"model version {name} has no checkpoint to pre-annotate with "
-                          "(pass --no-preannotate to promote it anyway)")
-    read_meta(path)
+    if not args.version:
+        raise TeelabError("promote needs the VERSION to promote")
+    if not args.no_preannotate:
+        try:
+            check_can_preannotate(ws, args.version)
+        except TeelabError as exc:
+            raise TeelabError(f"{exc} (pass --no-preannotate to promote it anyway)") from None
+    promote(ws, args.version)
+    report = None if args.no_preannotate else _preannotate(ws, args.version, args.device)
+    if args.json:
+        print(json.dumps({"active": args.version, "preannotate": report,
+                          "versions": _version_rows(ws)}, indent=2))
+    else:
+        print(f"{args.version} is the active model version")
+        if report:
+            print(f"pre-annotated {report['stored']} unreviewed images with it "
+                  f"({len(report['skipped'])} skipped)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from labeller.versions import active_model_version, promote
+    from labeller.opening import open_workspace
+    from labeller.versions import active_model_version
     from labeller.workspace import Workspace
 
-    with Workspace.open(args.workspace, args.db) as ws:
+    # Only the actions that write proposals need the store's upkeep; listing just opens.
+    opener = open_workspace if args.action in ("promote", "preannotate") else Workspace.open
+    with opener(args.workspace, args.db) as ws:
         if args.action == "promote":
-            if not args.version:
-                raise TeelabError("promote needs the VERSION to promote")
-            if not args.no_preannotate:
-                _check_loadable(ws, args.version)
-            promote(ws, args.version)
-            report = None if args.no_preannotate else _preannotate(ws, args.version, args.device)
-            if args.json:
-                print(json.dumps({"active": args.version, "preannotate": report,
-                                  "versions": _version_rows(ws)}, indent=2))
-            else:
-                print(f"{args.version} is the active model version")
-                if report:
-                    print(f"pre-annotated {report['stored']} unreviewed images with it "
-                          f"({len(report['skipped'])} skipped)")
+            _promote(ws, args)
         elif args.action == "preannotate":
             name = args.version or getattr(active_model_version(ws), "name", None)
             if name is None:

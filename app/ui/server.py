@@ -26,6 +26,7 @@ from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
 from labeller import exporter, locks, queue, versions
+from labeller.opening import open_workspace
 from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
 from model.errors import TeelabError
@@ -138,9 +139,12 @@ class Hub:
     def _preannotate(self, session: AnnotatorSession, version: str) -> None:
         panel = session.model_panel
         panel.bar.animated = True
-        panel.set_status(f"Pre-annotating the queue with {version} …", 100.0)
+
+        def progress(done: int, total: int) -> None:
+            panel.set_status(f"Pre-annotating the queue with {version}: {done} of {total} "
+                             "images …", 100.0 * done / total if total else 100.0)
         try:
-            report = preannotate_queue(self.ws, version)
+            report = preannotate_queue(self.ws, version, on_progress=progress)
         except TeelabError as exc:
             panel.set_status(f"Pre-annotation failed: {exc}", 0.0)
             return
@@ -206,7 +210,7 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
           stop: threading.Event | None = None) -> None:
     """Runs the UI until ``stop`` is set (or forever)."""
     check_bind(host, token)
-    ws = Workspace.open_or_create(workspace, db_url)
+    ws = open_workspace(workspace, db_url, create=True)
     hub = Hub(ws, token)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(titlebar_content=None, control_layout="fixed",

@@ -1,7 +1,8 @@
 """Reads the store through the labeller and turns its records into :mod:`app.ui.views`.
 
-The UI never touches the database itself: reads go through ``labeller.records``,
-``labeller.consistency`` and ``labeller.queue``; every change goes through
+The UI never touches the database itself: reads go through ``labeller.records`` (whose
+image records carry the consistency findings their last write computed) and
+``labeller.queue``; every change goes through
 ``labeller.edits`` (see :mod:`app.ui.session`).
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 
 from app.ui.imaging import Display, display_copy
 from app.ui.views import FindingView, ImageView, LabelView, ShapeView
-from labeller import consistency, records
+from labeller import records
 from labeller.media import read_bgr
 from labeller.workspace import Workspace
 
@@ -108,9 +109,7 @@ def image_view(ws: Workspace, layout: TaskLayout, pixels: PixelCache, image_id: 
                         labels={t: _label(lb) for t, lb in s.labels.items()},
                         parent_id=s.parent_id, order=len(rank) - rank.get(s.id, len(rank)))
               for s in live]
-    parts_labelled = bool(layout.parts_task and record.labelled.get(layout.parts_task))
-    findings = [FindingView(f.kind, tuple(f.shape_ids), f.message)
-                for f in consistency.find_issues(record.shapes, ws.schema, parts_labelled)]
+    findings = [FindingView(f.kind, f.shape_ids, f.message) for f in record.findings]
     return ImageView(image_id=record.id, version=record.version, file_name=record.file_name,
                      width=record.width, height=record.height, split=record.split or "none",
                      status=record.status, pixels=pixels.rgb(record.media_name),

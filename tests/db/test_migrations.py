@@ -10,6 +10,7 @@ from sqlalchemy import inspect, text
 from db.engine import make_engine, sqlite_url
 from db.migrate import current_revision, head_revision, upgrade
 from db.models import Base
+from labeller.opening import open_workspace
 from labeller.summary import SUMMARY_VERSION
 from labeller.workspace import CONFIG_FILE, DB_FILE, Workspace
 from tests.store_support import db_url, new_database  # noqa: F401
@@ -61,14 +62,20 @@ def test_an_older_workspace_is_upgraded_when_opened(tmp_path, db_url):  # noqa: 
                s=shape, t=task, c=flat)
     engine.dispose()
 
-    with Workspace.open(path) as ws:
-        assert current_revision(ws.engine) == head_revision()
+    def stored(ws):
         with ws.engine.connect() as conn:
             row = conn.execute(text("SELECT n_shapes, n_proposed, uncertainty, summary_version "
                                     "FROM images WHERE id = :i"), {"i": image}).one()
-            classes = conn.execute(text("SELECT count(*) FROM classes")).scalar()
-    assert tuple(row) == (1, 1, 0.7, SUMMARY_VERSION)
-    assert classes == 7 + 2 + 4  # the schema's other classes and tasks were added
+            return tuple(row), conn.execute(text("SELECT count(*) FROM classes")).scalar()
+
+    # Opening only connects and migrates: the rows stay as the old release left them.
+    with Workspace.open(path) as ws:
+        assert current_revision(ws.engine) == head_revision()
+        assert stored(ws) == ((0, 0, 0.0, 0), 1)
+    # The commands' open does the upkeep.
+    with open_workspace(path) as ws:
+        assert stored(ws) == ((1, 1, 0.7, SUMMARY_VERSION), 7 + 2 + 4)  # tasks were added
+        assert ws.catalog.class_id("parts", "sleeve")
 
 
 def test_sqlite_store_runs_in_wal_mode_with_foreign_keys(tmp_path):

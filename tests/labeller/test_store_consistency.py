@@ -6,7 +6,7 @@ from sqlalchemy import select
 
 from db.models import Image
 from labeller import edits
-from labeller.consistency import check_store
+from labeller.consistency import find_issues
 from labeller.importer import import_source
 from labeller.records import load_image
 from model import dataset_folder as dsf
@@ -19,6 +19,22 @@ GAPS, PILE, TABLE = (1, 4, 7, 10), (2, 5, 8, 11), (3, 6, 9, 12)
 
 def _shapes(ws, image_id, task):
     return [s for s in load_image(ws, image_id).shapes if s.task == task]
+
+
+def _stored_findings(ws) -> dict[int, set]:
+    """Per image with any: the findings its last write stored, checked against computing
+    them again from its shapes now."""
+    found = {}
+    with ws.session() as session:
+        image_ids = list(session.scalars(select(Image.id)))
+    for image_id in image_ids:
+        record = load_image(ws, image_id)
+        stored = {(f.kind, f.shape_ids) for f in record.findings}
+        fresh = find_issues(record.shapes, ws.schema, record.labelled.get("parts", False))
+        assert stored == {(f.kind, f.shape_ids) for f in fresh}
+        if stored:
+            found[image_id] = stored
+    return found
 
 
 def _error_counts(ws):
@@ -39,7 +55,7 @@ def _layer_shifted(src, image_id: int, dx: float) -> None:
 
 def test_a_clean_store_has_no_findings(workspace, tmp_path):  # noqa: F811
     import_source(workspace, make_dataset(tmp_path / "src", n=12))
-    assert check_store(workspace) == {}
+    assert _stored_findings(workspace) == {}
     assert set(_error_counts(workspace).values()) == {0}
 
 
@@ -106,9 +122,7 @@ def test_every_planted_error_is_found_and_nothing_else(workspace, tmp_path):  # 
                            [[15, 25, 30, 25, 30, 40, 15, 40]], "sleeve")
     planted[rec.id] = {("part_on_table", (added.shape_ids[0], table.id))}
 
-    found = {image_id: {(f.kind, f.shape_ids) for f in findings}
-             for image_id, findings in check_store(ws).items()}
-    assert found == planted
+    assert _stored_findings(ws) == planted
     counts = _error_counts(ws)
     assert {i for i, n in counts.items() if n} == set(planted)
     assert all(counts[i] == len(kinds) for i, kinds in planted.items())

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from labeller.importer import import_source
+from labeller.opening import open_workspace
 from labeller.records import load_image
 from labeller.schema import load_schema
 from labeller.versions import (
@@ -40,7 +41,9 @@ def test_a_workspace_schema_file_adds_tasks_and_classes(tmp_path, db_url):  # no
         "tasks": [{"name": "parts", "type": "segment", "shapes": "own", "parent": "state",
                    "classes": ["collar", "sleeve", "top-half", "bottom-half", "pocket"]},
                   {"name": "stain", "type": "detect", "classes": ["dirt", "ink"]}]}))
-    with Workspace.open(path, db_url) as ws:
+    with Workspace.open(path, db_url) as ws:  # opening alone leaves the store's tasks be
+        assert "stain" in ws.schema.names and "stain" not in ws.catalog.task_ids
+    with open_workspace(path, db_url) as ws:
         assert ws.schema.parts_convention == "actual"
         assert ws.schema.names == ["state", "layer", "parts", "stain"]
         assert ws.catalog.class_id("parts", "pocket") and ws.catalog.class_id("stain", "ink")
