@@ -7,72 +7,50 @@ UI never waits on it; the run writes its progress to its training-run row.
     retrain.run_status(ws)                          # the newest run (dead ones marked failed)
     retrain.schedule_tick(ws)                       # starts a run when the schedule says so
 
-Settings live in ``retrain.json`` in the workspace folder (:class:`RetrainSettings`).
+Settings live in ``retrain.json`` in the workspace folder, and the schedule's rule beside
+them (:mod:`labeller.retrain.settings`); what a run does is :mod:`labeller.retrain.job`.
+This module only starts, watches and stops the processes.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
-from datetime import datetime, timedelta
+from datetime import datetime
 
 from labeller import training_runs as runs
-from labeller.promotion import DEFAULT_THRESHOLD
-from labeller.shapes import utcnow
+from labeller.retrain.settings import RetrainSettings, load_settings, schedule_state
 from labeller.training_runs import RetrainBusy, RunInfo
 from labeller.versions import active_model_version
 from labeller.workspace import Workspace
-from model.dataset_folder import write_json_atomic
 from model.errors import TeelabError
 
-__all__ = ["RetrainBusy", "RetrainSettings", "RunInfo", "ScheduleState", "cancel_run",
-           "load_settings", "request_retrain", "run_status",
-           "save_settings", "schedule_state", "schedule_tick", "RetrainScheduler"]
+__all__ = ["RetrainBusy", "RunInfo", "cancel_run", "request_retrain", "run_status",
+           "schedule_tick", "train_command", "RetrainScheduler"]
 
-SETTINGS_FILE = "retrain.json"
 # Launched processes, so that ``poll()`` reaps them (a dead child is a zombie until then).
 _children: dict[int, subprocess.Popen] = {}
 _children_lock = threading.Lock()
 
 
-@dataclass
-class RetrainSettings:
-    """Per-workspace retrain settings (``retrain.json``); every key is optional there."""
-
-    schedule: bool = True            # retrain on its own when enough new reviews came in
-    every_reviews: int = 50          # N: newly reviewed images since the last finished run
-    min_interval_min: float = 30.0   # M: at most one scheduled run per this many minutes
-    threshold: float = DEFAULT_THRESHOLD  # the largest mask mAP50-95 drop that still promotes
-    epochs: int = 30
-    batch: int = 16
-    imgsz: int | None = None         # None: the active model's
-    lr: float = 1e-3
-    workers: int = 2
-    nproc: int = 1                   # > 1: under torchrun
-    device: str | None = None        # None: CUDA when present, else CPU
-    threads: int | None = None       # OMP_NUM_THREADS of the run (None: torch's default)
-    nice: int = 10                   # the run yields the CPU to the UI
-    preannotate: bool = True         # pre-annotate the queue after a promotion
-    extra_args: list[str] = field(default_factory=list)
-
-    def command(self, ws: Workspace, run_id: int) -> list[str]:
-        command = [sys.executable, "-m", "app.cli", "train", "--workspace", str(ws.path),
-                   "--from-active", "--run-id", str(run_id), "--epochs", str(self.epochs),
-                   "--batch", str(self.batch), "--lr", repr(self.lr),
-                   "--workers", str(self.workers), "--nproc", str(self.nproc),
-                   "--promote-threshold", repr(self.threshold)]
-        if self.imgsz:
-            command += ["--imgsz", str(self.imgsz)]
-        if self.device:
-            command += ["--device", self.device]
-        if not self.preannotate:
-            command.append("--no-preannotate")
-        return command + list(self.extra_args)
+def train_command(ws: Workspace, run_id: int, settings: RetrainSettings) -> list[str]:
+    """The run's process: ``teelab train --workspace W --from-active`` with the settings'
+    arguments (the command reads them into the run's config, which it saves once)."""
+    command = [sys.executable, "-m", "app.cli", "train", "--workspace", str(ws.path),
+               "--from-active", "--run-id", str(run_id), "--epochs", str(settings.epochs),
+               "--batch", str(settings.batch), "--lr", repr(settings.lr),
+               "--workers", str(settings.workers), "--nproc", str(settings.nproc),
+               "--promote-threshold", repr(settings.threshold)]
+    if settings.imgsz:
+        command += ["--imgsz", str(settings.imgsz)]
+    if settings.device:
+        command += ["--device", settings.device]
+    if not settings.preannotate:
+        command.append("--no-preannotate")
+    return command + list(settings.extra_args)
 
 
 def _child_env(ws: Workspace, threads: int | None = None) -> dict[str, str]:
@@ -82,30 +60,6 @@ def _child_env(ws: Workspace, threads: int | None = None) -> dict[str, str]:
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
     return env
-
-
-def load_settings(ws: Workspace) -> RetrainSettings:
-    path = ws.path / SETTINGS_FILE
-    if not path.is_file():
-        return RetrainSettings()
-    try:
-        stored = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError:
-        raise TeelabError(f"{path}: malformed JSON") from None
-    known = {f.name for f in fields(RetrainSettings)}
-    unknown = sorted(set(stored) - known)
-    if unknown:
-        raise TeelabError(f"{path}: unknown setting {', '.join(unknown)} "
-                          f"(known: {', '.join(sorted(known))})")
-    return RetrainSettings(**stored)
-
-
-def save_settings(ws: Workspace, settings: RetrainSettings) -> None:
-    if settings.every_reviews < 1 or settings.min_interval_min < 0:
-        raise TeelabError("every_reviews must be at least 1 and min_interval_min at least 0")
-    if not 0 <= settings.threshold < 1:
-        raise TeelabError(f"threshold is a fraction in 0..1, got {settings.threshold}")
-    write_json_atomic(ws.path / SETTINGS_FILE, asdict(settings))
 
 
 # -- runs --------------------------------------------------------------------------------
@@ -127,7 +81,7 @@ def request_retrain(ws: Workspace, user: str, settings: RetrainSettings | None =
     try:
         with open(folder / "log.txt", "ab") as log:
             child = subprocess.Popen(
-                settings.command(ws, run.id), stdout=log, stderr=subprocess.STDOUT, env=env,
+                train_command(ws, run.id, settings), stdout=log, stderr=subprocess.STDOUT, env=env,
                 stdin=subprocess.DEVNULL, start_new_session=True,
                 preexec_fn=(lambda: os.nice(nice)) if nice else None)
     except OSError as exc:
@@ -168,49 +122,6 @@ def cancel_run(ws: Workspace) -> RunInfo | None:
 
 
 # -- the schedule ------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ScheduleState:
-    due: bool
-    reason: str
-    new_reviews: int
-    every_reviews: int
-    next_allowed: datetime | None   # naive UTC; None when nothing holds it back in time
-
-    def to_json(self) -> dict:
-        return {"due": self.due, "reason": self.reason, "new_reviews": self.new_reviews,
-                "every_reviews": self.every_reviews,
-                "next_allowed": self.next_allowed.isoformat(timespec="seconds")
-                if self.next_allowed else None}
-
-
-def schedule_state(ws: Workspace, settings: RetrainSettings | None = None,
-                   now: datetime | None = None) -> ScheduleState:
-    """Whether the schedule wants a run ``now`` (naive UTC, default the clock)."""
-    settings = settings or load_settings(ws)
-    now = now or utcnow()
-    last_finished = runs.latest_run(ws, status="finished")
-    since = (last_finished.progress.get("reviewed_images", 0) if last_finished else 0)
-    new_reviews = max(0, runs.reviewed_images(ws) - since)
-    last = runs.latest_run(ws)
-    next_allowed = (last.created_at + timedelta(minutes=settings.min_interval_min)
-                    if last else None)
-
-    def state(due: bool, reason: str) -> ScheduleState:
-        return ScheduleState(due, reason, new_reviews, settings.every_reviews, next_allowed)
-    if not settings.schedule:
-        return state(False, "the schedule is off")
-    if active_model_version(ws) is None:
-        return state(False, "no active model version to fine-tune")
-    if last is not None and last.is_open:
-        return state(False, f"run {last.id} is {last.status}")
-    if new_reviews < settings.every_reviews:
-        return state(False, f"{new_reviews} of {settings.every_reviews} newly reviewed images")
-    if next_allowed is not None and now < next_allowed:
-        return state(False, f"the last run started less than {settings.min_interval_min:g} "
-                            "minutes ago")
-    return state(True, f"{new_reviews} newly reviewed images")
-
-
 def schedule_tick(ws: Workspace, now: datetime | None = None) -> RunInfo | None:
     """Starts a run where the schedule is due; returns it, or None."""
     settings = load_settings(ws)

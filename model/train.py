@@ -24,7 +24,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -33,6 +33,7 @@ from torch import nn
 from tqdm import tqdm
 
 from model.curves import draw_curves, read_metrics
+from model.dataset_folder import read_json, write_json_atomic
 from model.distributed import Rank, init_from_env, pick_device, shutdown
 from model.ema import ModelEMA
 from model.errors import TeelabError
@@ -84,6 +85,30 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, stored: dict) -> TrainConfig:
+        """The config that :meth:`to_json` wrote; a key this teelab does not know is refused."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(stored) - known)
+        if unknown:
+            raise TeelabError(f"unknown training setting {', '.join(unknown)} (known: "
+                              f"{', '.join(sorted(known))})")
+        paths = {key: Path(stored[key]) for key in ("data", "out", "weights")
+                 if stored.get(key) is not None}
+        return cls(**{**stored, **paths})
+
+    def save(self, path: Path) -> Path:
+        """Writes the config as JSON (atomically), for every process of the run to read."""
+        write_json_atomic(path, self.to_json())
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: Path) -> TrainConfig:
+        stored = read_json(path)
+        if not isinstance(stored, dict):
+            raise TeelabError(f"{path}: a training config is a JSON object")
+        return cls.from_json(stored)
 
 
 @dataclass

@@ -150,7 +150,7 @@ def _runs(ws, as_json: bool) -> None:
 
 
 def _schedule(ws, args: argparse.Namespace) -> None:
-    from app.retrain import load_settings, save_settings, schedule_state
+    from labeller.retrain.settings import load_settings, save_settings, schedule_state
 
     settings = load_settings(ws)
     if args.every is not None:

@@ -3,6 +3,9 @@
 import argparse
 import json
 import os
+import signal
+import sys
+from dataclasses import fields
 from pathlib import Path
 
 from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
@@ -71,17 +74,56 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, data: Path, out: Path):
+    """The one place ``teelab train``'s arguments become a TrainConfig: every argument
+    named like a field sets it (so a new field needs only its argument)."""
     from model.train import TrainConfig
 
-    return TrainConfig(
-        data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
-        scale=args.scale,
-        imgsz=args.imgsz or 640, epochs=args.epochs, batch=args.batch, lr=args.lr,
-        optimizer=args.optimizer, schedule=args.schedule, workers=args.workers, seed=args.seed,
-        weights=args.weights, resume=args.resume, device=args.device, augment=args.augment,
-        parts_crops=args.parts_crops, val_every=args.val_every,
-        val_images=args.val_images or None, threads=args.threads, max_steps=args.max_steps,
-        fresh=str(args.fresh) if getattr(args, "fresh", None) else None)
+    given = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
+    return TrainConfig(**{**given, "data": data, "out": out, "imgsz": args.imgsz or 640,
+                          "val_images": args.val_images or None,
+                          "fresh": str(args.fresh) if args.fresh else None})
+
+
+def retrain_request(args: argparse.Namespace):
+    """``teelab train --workspace``'s arguments as the run's request (the job gives the
+    config its own data and run folders)."""
+    from labeller.retrain.job import RetrainRequest
+
+    return RetrainRequest(train=config_from_args(args, args.workspace, args.workspace),
+                          imgsz=args.imgsz, nproc=args.nproc, from_active=args.from_active,
+                          promote_threshold=args.promote_threshold,
+                          preannotate=not args.no_preannotate)
+
+
+def _raise_interrupt(_signum, _frame) -> None:
+    raise KeyboardInterrupt
+
+
+def train_workspace(args: argparse.Namespace) -> int:
+    """The ``--workspace`` branch: one retrain run (``labeller.retrain.job``)."""
+    from labeller.opening import open_workspace
+    from labeller.retrain.job import RunInterrupted, run_retrain
+
+    request = retrain_request(args)
+    with open_workspace(args.workspace, args.db) as ws:
+        # Cancelling (SIGTERM) is Ctrl-C: the loop keeps its last checkpoint, the row says why.
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            result = run_retrain(ws, request, run_id=args.run_id)
+        except RunInterrupted as stopped:
+            sys.stderr.write(f"teelab: run {stopped.run_id} interrupted\n")
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(f"run {result.run_id}: {result.version} trained on "
+              f"{result.training_set.splits.get('train', 0)} images; {result.decision.reason}")
+        for comparison in result.decision.tasks:
+            print(f"  {comparison.task:10s} {comparison.metric} mAP50-95 "
+                  f"{comparison.active:.4f} -> {comparison.candidate:.4f}")
+    return 0
 
 
 def default_run_folder(root: Path) -> Path:
@@ -103,8 +145,6 @@ def run(args: argparse.Namespace) -> int:
     if args.workspace is not None and args.fresh is not None:
         raise TeelabError("--fresh trains on synthetic scenes; it does not go with --workspace")
     if args.workspace is not None:
-        from app.retrain_job import train_workspace
-
         return train_workspace(args)
     if args.from_active:
         raise TeelabError("--from-active needs --workspace W (the workspace's active model)")

@@ -20,6 +20,7 @@ from safetensors.torch import load_file
 from app import retrain
 from labeller import edits
 from labeller.records import load_image
+from labeller.retrain import settings as retrain_settings
 from labeller.versions import active_model_version, get_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import load_checkpoint
@@ -36,9 +37,9 @@ N_IMAGES, N_REVIEWED = 60, 40
 RUN_TIMEOUT_S = 1500
 
 
-def settings(**changes) -> retrain.RetrainSettings:
+def settings(**changes) -> retrain_settings.RetrainSettings:
     base = dict(epochs=1, batch=4, lr=2e-3, workers=0, threads=1, nice=0)
-    return retrain.RetrainSettings(**{**base, **changes})
+    return retrain_settings.RetrainSettings(**{**base, **changes})
 
 
 def wait_for(ws, run_id: int, until=lambda run: not run.is_open, timeout=RUN_TIMEOUT_S):
@@ -185,7 +186,7 @@ def test_a_killed_run_is_failed_and_leaves_the_active_model_usable(template, tmp
 def test_the_schedule_triggers_once_after_n_reviews_and_not_again_inside_m_minutes(
         template, tmp_path):
     ws = open_copy(template, tmp_path / "ws")
-    retrain.save_settings(ws, settings(every_reviews=N_REVIEWED + 3, min_interval_min=30,
+    retrain_settings.save_settings(ws, settings(every_reviews=N_REVIEWED + 3, min_interval_min=30,
                                        preannotate=False))
     unreviewed = [i for i in range(1, N_IMAGES + 1) if load_image(ws, i).status != "reviewed"]
 
@@ -195,7 +196,7 @@ def test_the_schedule_triggers_once_after_n_reviews_and_not_again_inside_m_minut
     assert retrain.schedule_tick(ws) is None  # 40 of 43
     review(2)
     assert retrain.schedule_tick(ws) is None
-    assert retrain.schedule_state(ws).reason == f"{N_REVIEWED + 2} of {N_REVIEWED + 3} newly " \
+    assert retrain_settings.schedule_state(ws).reason == f"{N_REVIEWED + 2} of {N_REVIEWED + 3} newly " \
         "reviewed images"
     review(1)
     first = retrain.schedule_tick(ws)
@@ -203,12 +204,12 @@ def test_the_schedule_triggers_once_after_n_reviews_and_not_again_inside_m_minut
     assert retrain.schedule_tick(ws) is None  # busy
     assert wait_for(ws, first.id).status == "finished"
 
-    retrain.save_settings(ws, settings(every_reviews=3, min_interval_min=30, preannotate=False))
+    retrain_settings.save_settings(ws, settings(every_reviews=3, min_interval_min=30, preannotate=False))
     review(3)
     now = first.created_at
     assert retrain.schedule_tick(ws, now=now + timedelta(minutes=10)) is None
     assert retrain.schedule_tick(ws, now=now + timedelta(minutes=29)) is None
-    state = retrain.schedule_state(ws, now=now + timedelta(minutes=29))
+    state = retrain_settings.schedule_state(ws, now=now + timedelta(minutes=29))
     assert state.new_reviews == 3 and "less than 30 minutes ago" in state.reason
     second = retrain.schedule_tick(ws, now=now + timedelta(minutes=31))
     assert second is not None and second.id == first.id + 1

@@ -10,6 +10,7 @@ from app import retrain
 from app.cli import main
 from labeller import training_runs as runs
 from labeller.importer import import_source
+from labeller.retrain import settings as retrain_settings
 from labeller.versions import register_model_version
 from labeller.workspace import Workspace
 from model.build import build_model
@@ -97,7 +98,7 @@ def test_the_launcher_needs_an_active_model_and_names_a_busy_run(ws):
     with pytest.raises(retrain.RetrainBusy, match=f"already going \\(run {holder.id}, running"):
         retrain.request_retrain(ws, "ann")
     assert retrain.schedule_tick(ws) is None
-    assert retrain.schedule_state(ws).reason == f"run {holder.id} is running"
+    assert retrain_settings.schedule_state(ws).reason == f"run {holder.id} is running"
 
 
 def test_models_promote_refuses_a_version_without_a_checkpoint_before_changing_anything(
@@ -118,7 +119,7 @@ def test_models_promote_refuses_a_version_without_a_checkpoint_before_changing_a
 
 
 def test_a_published_checkpoint_is_whole_under_its_final_name(ws):
-    from app.retrain_job import next_version_name, publish_checkpoint
+    from labeller.retrain.publish import next_version_name, publish_checkpoint
     from model.checkpoint import load_checkpoint
 
     _tiny_active_model(ws)
@@ -137,7 +138,7 @@ def test_the_server_thread_reports_each_run_status_change(ws):
     import queue
 
     _tiny_active_model(ws)
-    retrain.save_settings(ws, retrain.RetrainSettings(schedule=False))
+    retrain_settings.save_settings(ws, retrain_settings.RetrainSettings(schedule=False))
     seen: queue.Queue = queue.Queue()
     scheduler = retrain.RetrainScheduler(ws, period_s=0.05, on_change=seen.put).start()
     try:

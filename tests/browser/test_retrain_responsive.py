@@ -20,6 +20,7 @@ import time
 import pytest
 
 from app import retrain
+from labeller.retrain import settings as retrain_settings
 from labeller.workspace import Workspace
 from tests.browser import ui
 from tests.browser.conftest import RENDERERS, Server
@@ -29,8 +30,8 @@ from tests.retrain_workspace import build_retrain_workspace
 pytestmark = pytest.mark.slow
 CLICKS = 20
 USER = "clicker"
-SETTINGS = retrain.RetrainSettings(schedule=False, epochs=50, batch=4, workers=0, threads=1,
-                                   preannotate=False)
+SETTINGS = retrain_settings.RetrainSettings(schedule=False, epochs=50, batch=4, workers=0,
+                                            threads=1, preannotate=False)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def retrain_server(tmp_path_factory):
     path = build_retrain_workspace(tmp_path_factory.mktemp("responsive"), n_images=60,
                                    n_reviewed=40, imgsz=160, tasks=["state", "layer"])
     with Workspace.open(path) as ws:
-        retrain.save_settings(ws, SETTINGS)  # what "Retrain now" runs with
+        retrain_settings.save_settings(ws, SETTINGS)  # what "Retrain now" runs with
     server = Server(path, env={"TEELAB_UI_TRACE": "1"})
     server.wait_ready()
     yield server, path
