@@ -21,12 +21,12 @@ import threading
 from collections.abc import Callable
 from datetime import datetime
 
+from common.errors import TeelabError
 from labeller import training_runs as runs
 from labeller.retrain.settings import RetrainSettings, load_settings, schedule_state
 from labeller.training_runs import RetrainBusy, RunInfo
 from labeller.versions import active_model_version
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 __all__ = ["RetrainBusy", "RunInfo", "cancel_run", "request_retrain", "run_status",
            "schedule_tick", "train_command", "RetrainScheduler"]

@@ -1,6 +1,5 @@
-"""The labelling domain: schema, dataset folders, synthetic piles, edits, review queue."""
+"""The labelling domain: schema, dataset folders, synthetic piles, edits, review queue.
 
-from labeller.preannotate import import_predictions, preannotate  # noqa: E402
-from labeller.training_set import build_training_set  # noqa: E402
-
-__all__ = ["build_training_set", "import_predictions", "preannotate"]
+Nothing is imported here: ``from labeller import preannotate`` is the module, and a
+module that imports ``labeller.geometry`` does not pull in the whole domain first.
+"""

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from common.errors import TeelabError
 from db.models import Task, TaskClass
 from labeller.schema import Schema
-from model.errors import TeelabError
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,11 @@ from datetime import datetime
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
+from common.errors import TeelabError
 from db.models import Image, ModelVersion, Shape
 from labeller.catalog import Catalog
 from labeller.finding import Finding
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 HUMAN_STATUSES = ("accepted", "edited")
 

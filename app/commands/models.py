@@ -13,7 +13,7 @@ import json
 
 from app.argtypes import non_negative_int, positive_int
 from app.commands.workspace_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 ACTIONS = ("list", "promote", "preannotate", "runs", "schedule")
 

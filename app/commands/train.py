@@ -11,7 +11,7 @@ from pathlib import Path
 from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def _positive_float(text: str) -> float:
@@ -76,7 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace, data: Path, out: Path):
     """The one place ``teelab train``'s arguments become a TrainConfig: every argument
     named like a field sets it (so a new field needs only its argument)."""
-    from model.train import TrainConfig
+    from model.train.loop import TrainConfig
 
     given = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
     return TrainConfig(**{**given, "data": data, "out": out, "imgsz": args.imgsz or 640,
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         raise TeelabError(f"{args.weights}: no such checkpoint (NAME.safetensors + NAME.json)")
     if args.resume and args.out is None:
         raise TeelabError("--resume needs --out RUN, the run to continue")
-    from model.train import train
+    from model.train.loop import train
 
     out = args.out or default_run_folder(Path("runs"))
     epoch_data = None

@@ -1,5 +1,5 @@
 """Training one run under ``torchrun``: every rank reads the run's saved config
-(``python -m model.train_rank CONFIG.json``), and this process turns the epochs the ranks
+(``python -m model.train.rank CONFIG.json``), and this process turns the epochs the ranks
 finish (``metrics.jsonl``) into the run's progress."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 if TYPE_CHECKING:
-    from model.train import TrainConfig
+    from model.train.loop import TrainConfig
 
 POLL_S = 2.0
 
@@ -25,7 +25,7 @@ def train_distributed(config: TrainConfig, config_file: Path, nproc: int, log_fi
     """Trains ``config`` (saved as ``config_file``) with ``nproc`` processes; returns the
     best checkpoint (NAME without suffix). Raises TeelabError where torchrun fails."""
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-               f"--nproc-per-node={nproc}", "-m", "model.train_rank", str(config_file)]
+               f"--nproc-per-node={nproc}", "-m", "model.train.rank", str(config_file)]
     log = open(log_file, "ab")  # noqa: SIM115 (the child holds it)
     child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                              preexec_fn=_die_with_parent)

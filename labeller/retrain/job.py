@@ -4,7 +4,7 @@
    a time.
 2. Build the training set from the reviewed labels (``runs/run-N/data``), freezing splits.
 3. Register the new model version as ``training``, resolve the run's
-   :class:`~model.train.TrainConfig` (the request's settings with the run's folders, tasks,
+   :class:`~model.train.loop.TrainConfig` (the request's settings with the run's folders, tasks,
    input size, start weights and device) and save it once, as ``runs/run-N/config.json``.
    Fine-tune on it in this process, or under ``torchrun`` (``nproc > 1``) where every rank
    reads that file. Epoch, step, loss and ETA go to the run row as it trains.
@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from common.errors import TeelabError
 from labeller import training_runs as runs
 from labeller.preannotate import preannotate
 from labeller.promotion import GateDecision
@@ -40,10 +41,9 @@ from labeller.versions import (
     update_model_version,
 )
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 if TYPE_CHECKING:
-    from model.train import TrainConfig
+    from model.train.loop import TrainConfig
 
 CONFIG_FILE = "config.json"  # the run's TrainConfig, beside its data/ and train/ folders
 DEFAULT_IMGSZ = 640
@@ -199,7 +199,7 @@ class RetrainJob:
     def config(self, train_set: TrainingSet, base: VersionRecord | None,
                base_meta: dict | None, tasks: list[str]) -> TrainConfig:
         """The run's TrainConfig, resolved once and saved beside the run."""
-        from model.distributed import pick_device
+        from model.train.distributed import pick_device
 
         template = self.request.train
         weights = base.checkpoint_path(self.ws) if base else template.weights
@@ -222,7 +222,7 @@ class RetrainJob:
             best = train_distributed(config, self.config_file, self.request.nproc,
                                      self.folder / "torchrun.log", writer)
         else:
-            from model.train import train
+            from model.train.loop import train
 
             result = train(config, on_progress=writer)
             if result.interrupted:

@@ -3,14 +3,12 @@ on the run's frozen validation split."""
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
+from common.files import copy_atomic, read_json, write_json_atomic
 from labeller.versions import list_model_versions
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths
-from model.dataset_folder import read_json, write_json_atomic
 
 
 def publish_checkpoint(src: Path, dst: Path, meta: dict) -> Path:
@@ -20,11 +18,7 @@ def publish_checkpoint(src: Path, dst: Path, meta: dict) -> Path:
     src_weights, src_json = checkpoint_paths(src)
     dst_weights, dst_json = checkpoint_paths(dst)
     dst_weights.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst_weights.with_name(f".{dst_weights.name}.tmp")
-    shutil.copyfile(src_weights, tmp)
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, dst_weights)
+    copy_atomic(src_weights, dst_weights)
     write_json_atomic(dst_json, {**read_json(src_json), **meta})
     return dst
 
@@ -45,7 +39,7 @@ def evaluate_checkpoint(checkpoint: Path, data: Path, tasks: list[str], imgsz: i
     """Mask and box mAP of a checkpoint on the val split of ``data`` (eval's JSON shape)."""
     if not tasks:
         return {}
-    from model.evaluate import evaluate_model
+    from model.eval.evaluate import evaluate_model
     from model.predictor import Predictor
 
     predictor = Predictor(str(checkpoint), device=device, imgsz=imgsz, conf=0.001, iou=0.7)

@@ -11,13 +11,13 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timedelta
 
+from common.clock import utcnow
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from labeller import training_runs as runs
 from labeller.promotion import DEFAULT_THRESHOLD
-from labeller.shapes import utcnow
 from labeller.versions import active_model_version
 from labeller.workspace import Workspace
-from model.dataset_folder import write_json_atomic
-from model.errors import TeelabError
 
 SETTINGS_FILE = "retrain.json"
 

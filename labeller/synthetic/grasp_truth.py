@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from common.files import write_json_atomic
 from labeller.grasp import Garment, GraspProfile, Part, load_profile, propose
 from labeller.synthetic.labels import MAP_CLASS
 from labeller.synthetic.polygons import smooth_mask
-from model.dataset_folder import GRASP_TASK, coco_document, task_file, write_json_atomic
+from model.data.dataset_folder import GRASP_TASK, coco_document, task_file
 
 
 def grasp_categories(profile: GraspProfile) -> list[dict]:
@@ -57,7 +58,13 @@ class GraspTruth:
                     "state": state, "rule": proposal.rule})
 
     def write(self, out: Path, images: list[dict], info: dict) -> int:
-        """Writes ``out/grasp.json``; ``images`` are the parts file's entries (same ``labelled``)."""
+        """Writes ``out/grasp.json``; ``images`` are the parts file's entries (same ``labelled``).
+
+        Nothing is written when no garment has grasp truth (pasted real garments have no parts):
+        an empty truth file would make ``teelab eval`` score grasp points against nothing.
+        """
+        if not self.annotations:
+            return 0
         doc = coco_document([dict(i) for i in images], self.annotations, [], {**info, "task": GRASP_TASK,
                                                                                "kind": "keypoints"})
         doc["categories"] = grasp_categories(self.profile)

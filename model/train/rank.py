@@ -1,5 +1,5 @@
-"""``python -m model.train_rank CONFIG.json``: one process of a training run whose settings
-are a :class:`~model.train.TrainConfig` saved as JSON.
+"""``python -m model.train.rank CONFIG.json``: one process of a training run whose settings
+are a :class:`~model.train.loop.TrainConfig` saved as JSON.
 
 The workspace retrain job writes its run's config once and starts this under ``torchrun``,
 one process per rank, so every rank trains with exactly the settings the job resolved
@@ -14,15 +14,15 @@ import os
 import sys
 from pathlib import Path
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        sys.stderr.write("usage: python -m model.train_rank CONFIG.json\n")
+        sys.stderr.write("usage: python -m model.train.rank CONFIG.json\n")
         return 2
-    from model.train import TrainConfig, train
+    from model.train.loop import TrainConfig, train
 
     try:
         config = TrainConfig.load(Path(args[0]))
