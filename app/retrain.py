@@ -74,7 +74,7 @@ def request_retrain(ws: Workspace, user: str, settings: RetrainSettings | None =
         raise TeelabError("no active model version to fine-tune: register or promote one first")
     run = runs.claim_run(ws, requested_by=user, base_version=active.name,
                          progress={"trigger": reason})
-    folder = ws.runs_dir / f"run-{run.id}"
+    folder = runs.run_folder(ws, run.id)
     folder.mkdir(parents=True, exist_ok=True)
     env = _child_env(ws, settings.threads)
     nice = settings.nice

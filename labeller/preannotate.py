@@ -1,7 +1,9 @@
 """Pre-annotation: a model's predictions stored as proposals.
 
-One code path stores proposals, whether they come from the model's ``Predictor`` (see
-:func:`preannotate`) or from a predictions folder (:func:`import_predictions`):
+Pre-annotating the queue with a model version is :func:`preannotate`, for every caller
+(the UI's button, ``teelab models promote|preannotate``, the retrain job, the demo); its
+per-image step is :func:`preannotate_image`. One code path stores proposals, whether they
+come from the model's ``Predictor`` or from a predictions folder (:func:`import_predictions`):
 
 - Same model version again: the image is left as it is.
 - Another version: the old proposals nobody touched go, and the new ones come in. Shapes

@@ -82,6 +82,11 @@ class RunInfo:
                 "finished": _iso(self.finished_at)}
 
 
+def run_folder(ws: Workspace, run_id: int) -> Path:
+    """Where run ``run_id`` keeps its log, config, training set and checkpoints."""
+    return ws.runs_dir / f"run-{run_id}"
+
+
 def _iso(moment: datetime | None) -> str | None:
     return moment.isoformat(timespec="seconds") if moment else None
 

@@ -117,7 +117,7 @@ def run_retrain(ws: Workspace, request: RetrainRequest, run_id: int | None = Non
 class RetrainJob:
     def __init__(self, ws: Workspace, run_id: int, request: RetrainRequest) -> None:
         self.ws, self.run_id, self.request = ws, run_id, request
-        self.folder = ws.runs_dir / f"run-{run_id}"
+        self.folder = runs.run_folder(ws, run_id)
         self.config_file = (self.folder / CONFIG_FILE).resolve()
 
     def phase(self, name: str, **extra) -> None:
