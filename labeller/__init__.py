@@ -1,5 +1,6 @@
 """The labelling domain: schema, dataset folders, synthetic piles, edits, review queue.
 
-Nothing is imported here: ``from labeller import preannotate`` is the module, and a
-module that imports ``labeller.geometry`` does not pull in the whole domain first.
+Empty on purpose: importing one ``labeller.*`` module must not pull in the others (OpenCV,
+pycocotools, the model), so that commands such as ``teelab models list`` start quickly.
+Import what you need from its module, e.g. ``from labeller.preannotate import preannotate``.
 """
