@@ -34,6 +34,33 @@ class Assignment:
     gt_index: torch.Tensor
 
 
+@dataclass
+class Match:
+    """Which gt box each anchor was given, before class targets. B images, A anchors.
+
+    ``foreground`` (B, A) bool, ``gt_index`` (B, A) long (meaningful where foreground) and
+    ``quality`` (B, A): the anchor's alignment rescaled per gt box so that the box's
+    best-aligned anchor gets the box's best IoU (zero for background).
+    """
+
+    foreground: torch.Tensor
+    gt_index: torch.Tensor
+    quality: torch.Tensor
+
+    def assignment(self, gt_labels: torch.Tensor, gt_boxes: torch.Tensor,
+                   num_classes: int) -> Assignment:
+        """The targets of one task: its labels (B, M) long of its ``num_classes`` classes,
+        where -1 (a garment this task does not label) makes the anchor a negative."""
+        batch, anchors = self.gt_index.shape
+        labels = gt_labels.gather(1, self.gt_index)
+        target_labels = labels.clamp(0, num_classes - 1)
+        target_boxes = gt_boxes.gather(1, self.gt_index[..., None].expand(batch, anchors, 4))
+        target_scores = F.one_hot(target_labels, num_classes).to(self.quality.dtype)
+        target_scores = target_scores * (self.foreground & (labels >= 0))[..., None]
+        target_scores = target_scores * self.quality[..., None]
+        return Assignment(target_labels, target_boxes, target_scores, self.foreground, self.gt_index)
+
+
 class TaskAlignedAssigner:
     """Assigns gt boxes to anchors from the current predictions. Holds no parameters."""
 
@@ -59,13 +86,24 @@ class TaskAlignedAssigner:
         gts = gt_boxes.shape[1]
         if gts == 0:
             return self._background(pred_scores)
+        labels = gt_labels.clamp(0, classes - 1)
+        class_score = pred_scores.gather(2, labels[:, None, :].expand(batch, anchors, gts))
+        match = self.match(class_score.transpose(1, 2), pred_boxes, anchor_points, gt_boxes, gt_valid)
+        return match.assignment(gt_labels, gt_boxes, classes)
 
+    @torch.no_grad()
+    def match(self, class_score: torch.Tensor, pred_boxes: torch.Tensor,
+              anchor_points: torch.Tensor, gt_boxes: torch.Tensor, gt_valid: torch.Tensor) -> Match:
+        """The assignment from ``class_score`` (B, M, A): each anchor's predicted
+        probability of each gt box's class (or of whatever the caller scores a gt by)."""
+        batch, anchors = pred_boxes.shape[:2]
+        if gt_boxes.shape[1] == 0:
+            return Match(torch.zeros(batch, anchors, dtype=torch.bool, device=pred_boxes.device),
+                         torch.zeros(batch, anchors, dtype=torch.long, device=pred_boxes.device),
+                         pred_boxes.new_zeros(batch, anchors))
         candidate = self._centres_inside(anchor_points, gt_boxes) & gt_valid[:, :, None]
         iou = bbox_iou(gt_boxes[:, :, None, :], pred_boxes[:, None, :, :]).clamp(min=0)
         iou = iou * candidate                                                 # (B, M, A)
-        labels = gt_labels.clamp(0, classes - 1)
-        class_score = pred_scores.gather(2, labels[:, None, :].expand(batch, anchors, gts))
-        class_score = class_score.transpose(1, 2)                             # (B, M, A)
         alignment = class_score.pow(self.alpha) * iou.pow(self.beta) * candidate
 
         positive = self._top_candidates(alignment) & candidate
@@ -73,17 +111,11 @@ class TaskAlignedAssigner:
 
         foreground = positive.any(dim=1)                                      # (B, A)
         gt_index = positive.to(torch.uint8).argmax(dim=1)                     # (B, A)
-        target_labels = gt_labels.gather(1, gt_index).clamp(0, classes - 1)
-        target_boxes = gt_boxes.gather(1, gt_index[..., None].expand(batch, anchors, 4))
-        target_scores = F.one_hot(target_labels, classes).to(pred_scores.dtype)
-        target_scores = target_scores * foreground[..., None]
-
         alignment = alignment * positive
         best_alignment = alignment.amax(dim=2, keepdim=True)                  # (B, M, 1)
         best_iou = (iou * positive).amax(dim=2, keepdim=True)                 # (B, M, 1)
-        normalised = (alignment * best_iou / (best_alignment + self.eps)).amax(dim=1)
-        target_scores = target_scores * normalised[..., None]
-        return Assignment(target_labels, target_boxes, target_scores, foreground, gt_index)
+        quality = (alignment * best_iou / (best_alignment + self.eps)).amax(dim=1)
+        return Match(foreground, gt_index, quality)
 
     def _centres_inside(self, anchor_points: torch.Tensor, gt_boxes: torch.Tensor) -> torch.Tensor:
         """(B, M, A) bool: anchor centre strictly inside the gt box."""

@@ -1,8 +1,9 @@
 """Pickle-free checkpoints: ``NAME.safetensors`` (weights) beside ``NAME.json`` (what they are).
 
 The JSON holds ``tasks`` (TaskSpec JSON, each with its ``head`` variant), ``scale``,
-``head``, ``imgsz``, ``parts_convention``, ``data``, ``metrics``, ``parent`` and
-``created``; :func:`load_checkpoint` rebuilds the model from it and refuses weights whose
+``head``, ``shared_geometry`` (the groups of tasks that share one instance branch, e.g.
+``[["state", "layer"]]``; none when absent), ``imgsz``, ``parts_convention``, ``data``,
+``metrics``, ``parent`` and ``created``; :func:`load_checkpoint` rebuilds the model from it and refuses weights whose
 names or shapes do not fit, naming them.
 """
 
@@ -18,10 +19,11 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from model.backbone import build_backbone
-from model.build import build_branch
+from model.build import build_branches
 from model.dataset_folder import read_json, write_json_atomic
 from model.errors import TeelabError
 from model.multitask import MultiTaskModel
+from model.shared_geometry import check_groups
 from model.tasks import TaskSpec
 
 FORMAT = "teelab-checkpoint/1"
@@ -60,10 +62,11 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
     meta = dict(meta or {})
     document = {
         "format": FORMAT,
-        "tasks": [{**spec.to_json(), "head": model.tasks[name].head.variant}
+        "tasks": [{**spec.to_json(), "head": model.branch_of(name).head.variant}
                   for name, spec in model.specs.items()],
         "scale": model.scale,
         "head": model.head_variant,
+        "shared_geometry": model.shared_geometry,
         "imgsz": meta.pop("imgsz", 640),
         "parts_convention": meta.pop("parts_convention", "visual"),
         "data": meta.pop("data", {}),
@@ -107,7 +110,8 @@ def _meta_problem(meta: dict) -> str | None:
     if type(imgsz) is not int or not 32 <= imgsz <= 8192:
         return f"imgsz {imgsz!r:.20} is not a whole number of pixels from 32 to 8192"
     try:
-        task_specs(meta)
+        specs = task_specs(meta)
+        check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})
     except TeelabError as exc:
         return str(exc)
     return None
@@ -123,11 +127,11 @@ def task_specs(meta: dict) -> list[TaskSpec]:
 def model_from_meta(meta: dict) -> MultiTaskModel:
     """A freshly initialised model of the architecture a checkpoint JSON describes."""
     backbone = build_backbone(meta["scale"])
-    branches = nn.ModuleDict()
-    for spec, task in zip(task_specs(meta), meta["tasks"], strict=True):
-        branches[spec.name] = build_branch(spec, backbone.scale, task.get("head", meta["head"]),
-                                           backbone.out_channels)
-    return MultiTaskModel(backbone, branches)
+    specs = task_specs(meta)
+    heads = {spec.name: task.get("head", meta["head"])
+             for spec, task in zip(specs, meta["tasks"], strict=True)}
+    return MultiTaskModel(backbone, build_branches(specs, backbone.scale, backbone.out_channels,
+                                                   heads, meta.get("shared_geometry", [])))
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",

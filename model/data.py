@@ -9,6 +9,7 @@
     {"images": float (B, 3, S, S) RGB 0..1,
      "tasks": {name: {"labelled": bool (B,), "batch_idx": long (M,), "cls": long (M,),
                       "boxes": float (M, 4) xyxy input px,
+                      "ann_id": long (M,), "piece": long (M,),  # annotation id, mosaic piece
                       "masks": uint8 (M, S/4, S/4)   # segment tasks
                       "keypoints": float (M, K, 3)}}, # pose tasks
      "meta": [{"file_name", "image_id", "orig_shape": (h, w), "ratio", "pad", ...}]}
@@ -176,7 +177,12 @@ class _SampleDataset(Dataset):
                "cls": torch.from_numpy(np.concatenate([p.cls for p in parts])),
                "boxes": torch.from_numpy(np.concatenate([p.boxes for p in parts])),
                "ann_ids": [i for p in parts for i in p.ann_ids],
-               "garment_ids": [g for p in parts for g in p.garment_ids]}
+               "garment_ids": [g for p in parts for g in p.garment_ids],
+               # Which annotation of which mosaic piece each instance is: the key that
+               # pairs a garment's state and layer instances (DESIGN 3: same ``id``).
+               "ann_id": torch.tensor([i for p in parts for i in p.ann_ids], dtype=torch.long),
+               "piece": torch.tensor([k for k, p in enumerate(parts) for _ in p.ann_ids],
+                                     dtype=torch.long)}
         if spec.type == "segment":
             out["masks"] = torch.from_numpy(np.concatenate([p.masks for p in parts]))
         if num_kpts:
@@ -252,7 +258,7 @@ def collate(samples: list[dict]) -> dict:
                 "batch_idx": torch.repeat_interleave(torch.arange(len(samples)), counts),
                 "cls": torch.cat([t["cls"] for t in per_image]).long(),
                 "boxes": torch.cat([t["boxes"] for t in per_image]).float()}
-        for key in ("masks", "keypoints"):
+        for key in ("masks", "keypoints", "ann_id", "piece"):
             if key in first:
                 task[key] = torch.cat([t[key] for t in per_image])
         tasks[name] = task

@@ -41,6 +41,58 @@ def branch(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
                          nn.Conv2d(hidden, c_out, 1))
 
 
+def class_branches(in_channels: tuple[int, int, int], num_classes: int) -> nn.ModuleList:
+    """One class-logit branch per level: (B, c_l, h, w) -> (B, num_classes, h, w)."""
+    hidden = max(in_channels[0], min(num_classes, 100))
+    return nn.ModuleList(branch(c, hidden, num_classes) for c in in_channels)
+
+
+def box_branches(in_channels: tuple[int, int, int]) -> nn.ModuleList:
+    """One DFL box branch per level: (B, c_l, h, w) -> (B, 4 * REG_MAX, h, w)."""
+    hidden = max(16, in_channels[0] // 4, 4 * REG_MAX)
+    return nn.ModuleList(branch(c, hidden, 4 * REG_MAX) for c in in_channels)
+
+
+def refine_cells(in_channels: tuple[int, int, int], variant: str) -> nn.ModuleList | None:
+    """HyCTAS's refinement of every level for the ``hyctas`` variant, None for ``yolov8``."""
+    if variant not in HEAD_VARIANTS:
+        raise ValueError(f"head variant must be one of {HEAD_VARIANTS}, got {variant!r}")
+    return nn.ModuleList(HyctasRefine(c) for c in in_channels) if variant == "hyctas" else None
+
+
+def refined(refine: nn.ModuleList | None, feats: list[torch.Tensor]) -> list[torch.Tensor]:
+    """The levels through their refinement cells (unchanged without any)."""
+    if refine is None:
+        return feats
+    return [cell(x) for cell, x in zip(refine, feats, strict=True)]
+
+
+def coefficient_branches(in_channels: tuple[int, int, int]) -> nn.ModuleList:
+    """One mask-coefficient branch per level: (B, c_l, h, w) -> (B, 32, h, w)."""
+    hidden = max(in_channels[0] // 4, MASK_COEFFICIENTS)
+    return nn.ModuleList(branch(c, hidden, MASK_COEFFICIENTS) for c in in_channels)
+
+
+@torch.no_grad()
+def init_head_biases(box: nn.ModuleList, cls: nn.ModuleList, num_classes: int,
+                     strides: tuple[int, ...], image_size: int = 640) -> None:
+    """Box logits start at 1; class logits at the log of a small object prior.
+
+    The prior assumes about 5 objects per image spread over the (image/stride)^2 cells
+    of a level, so early training is not swamped by confident false positives.
+    """
+    for box_level, cls_level, stride in zip(box, cls, strides, strict=True):
+        box_level[-1].bias.fill_(1.0)
+        cls_level[-1].bias.fill_(math.log(5 / num_classes / (image_size / stride) ** 2))
+
+
+def decode_box_logits(dfl: DFL, box_logits: torch.Tensor, points: torch.Tensor,
+                      stride: torch.Tensor) -> torch.Tensor:
+    """DFL logits (B, 4 * REG_MAX, A) -> boxes (B, A, 4) xyxy in input pixels."""
+    distances = dfl(box_logits).transpose(1, 2)  # (B, A, 4) in grid units
+    return dist2bbox(distances, points) * stride
+
+
 class Detect(nn.Module):
     """Boxes (DFL, reg_max 16) and class scores per anchor."""
 
@@ -49,33 +101,19 @@ class Detect(nn.Module):
     def __init__(self, num_classes: int, in_channels: tuple[int, int, int],
                  variant: str = "yolov8", strides: tuple[int, ...] = STRIDES) -> None:
         super().__init__()
-        if variant not in HEAD_VARIANTS:
-            raise ValueError(f"head variant must be one of {HEAD_VARIANTS}, got {variant!r}")
         self.num_classes, self.variant, self.strides = num_classes, variant, tuple(strides)
         self.reg_max = REG_MAX
-        self.refine = (nn.ModuleList(HyctasRefine(c) for c in in_channels)
-                       if variant == "hyctas" else None)
-        c_box = max(16, in_channels[0] // 4, 4 * REG_MAX)
-        c_cls = max(in_channels[0], min(num_classes, 100))
-        self.box = nn.ModuleList(branch(c, c_box, 4 * REG_MAX) for c in in_channels)
-        self.cls = nn.ModuleList(branch(c, c_cls, num_classes) for c in in_channels)
+        self.refine = refine_cells(in_channels, variant)
+        self.box = box_branches(in_channels)
+        self.cls = class_branches(in_channels, num_classes)
         self.dfl = DFL(REG_MAX)
         self.init_biases()
 
-    @torch.no_grad()
     def init_biases(self, image_size: int = 640) -> None:
-        """Box logits start at 1; class logits at the log of a small object prior.
-
-        The prior assumes about 5 objects per image spread over the (image/stride)^2 cells
-        of a level, so early training is not swamped by confident false positives.
-        """
-        for box, cls, stride in zip(self.box, self.cls, self.strides, strict=True):
-            box[-1].bias.fill_(1.0)
-            cls[-1].bias.fill_(math.log(5 / self.num_classes / (image_size / stride) ** 2))
+        init_head_biases(self.box, self.cls, self.num_classes, self.strides, image_size)
 
     def forward(self, feats: list[torch.Tensor]) -> dict:
-        if self.refine is not None:
-            feats = [refine(x) for refine, x in zip(self.refine, feats, strict=True)]
+        feats = refined(self.refine, feats)
         raw = [torch.cat((box(x), cls(x)), 1)
                for box, cls, x in zip(self.box, self.cls, feats, strict=True)]
         extra = self.extra_outputs(feats)
@@ -98,9 +136,8 @@ class Detect(nn.Module):
         """(B, 64 + nc, h, w) per level -> boxes (B, A, 4) xyxy pixels, scores (B, A, nc)."""
         flat = torch.cat([x.flatten(2) for x in raw], 2)  # (B, 64 + nc, A)
         box_logits, cls_logits = flat.split((4 * self.reg_max, self.num_classes), 1)
-        distances = self.dfl(box_logits).transpose(1, 2)  # (B, A, 4) in grid units
-        boxes = dist2bbox(distances, points) * stride
-        return {"boxes": boxes, "scores": cls_logits.sigmoid().transpose(1, 2)}
+        return {"boxes": decode_box_logits(self.dfl, box_logits, points, stride),
+                "scores": cls_logits.sigmoid().transpose(1, 2)}
 
 
 class Segment(Detect):
@@ -112,8 +149,7 @@ class Segment(Detect):
                  variant: str = "yolov8", proto_channels: int = 256,
                  strides: tuple[int, ...] = STRIDES) -> None:
         super().__init__(num_classes, in_channels, variant, strides)
-        c_coef = max(in_channels[0] // 4, MASK_COEFFICIENTS)
-        self.coef = nn.ModuleList(branch(c, c_coef, MASK_COEFFICIENTS) for c in in_channels)
+        self.coef = coefficient_branches(in_channels)
         self.proto = Proto(in_channels[0], proto_channels, MASK_COEFFICIENTS)
 
     def extra_outputs(self, feats: list[torch.Tensor]) -> dict:

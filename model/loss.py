@@ -119,7 +119,74 @@ class LossContext:
         return rows[self.assignment.foreground]
 
 
-def _zero_connected(output: dict) -> torch.Tensor:
+@dataclass
+class Predictions:
+    """A detection head's train-mode maps of the b labelled images, per anchor."""
+
+    dist: torch.Tensor     # (b, A, 4 * reg_max) DFL logits
+    logits: torch.Tensor   # (b, A, nc) class logits
+    boxes: torch.Tensor    # (b, A, 4) decoded xyxy, grid units
+    points: torch.Tensor   # (A, 2) anchor centres, grid units
+    strides: torch.Tensor  # (A, 1)
+
+
+def split_predictions(feats: list[torch.Tensor], images: torch.Tensor, reg_max: int = REG_MAX,
+                      strides: tuple[int, ...] = STRIDES) -> Predictions:
+    """The (B, 4 * reg_max + nc, h, w) maps of a head, for the batch rows ``images`` (b,)."""
+    pred = torch.cat([f.flatten(2) for f in feats], dim=2)[images].float()       # (b, no, A)
+    dist = pred[:, :4 * reg_max].transpose(1, 2)                                  # (b, A, 64)
+    logits = pred[:, 4 * reg_max:].transpose(1, 2)                                # (b, A, nc)
+    points, anchor_strides = make_anchors([tuple(f.shape[-2:]) for f in feats], strides,
+                                          device=pred.device)
+    boxes = dist2bbox(decode_distances(dist, reg_max), points)                    # grid units
+    return Predictions(dist, logits, boxes, points, anchor_strides)
+
+
+def box_losses(pred: Predictions, assignment: Assignment, score_sum: torch.Tensor,
+               reg_max: int = REG_MAX) -> tuple[torch.Tensor, torch.Tensor]:
+    """CIoU and DFL of the positive anchors, each weighted by the anchor's target score
+    (summed over classes) and divided by ``score_sum``; gains not applied."""
+    foreground = assignment.foreground
+    weight = assignment.scores.sum(dim=-1)[foreground]                            # (n,)
+    target_grid = assignment.boxes / pred.strides                                 # (b, A, 4)
+    ciou = bbox_ciou(pred.boxes[foreground], target_grid[foreground])
+    box = ((1.0 - ciou) * weight).sum() / score_sum
+    target_dist = bbox2dist(pred.points, target_grid, reg_max)[foreground]
+    dfl = (dfl_loss(pred.dist[foreground], target_dist, reg_max) * weight).sum() / score_sum
+    return box, dfl
+
+
+def mask_loss(output: dict, gt_masks: torch.Tensor, context: LossContext) -> torch.Tensor:
+    """Per-instance mask BCE (coefficients @ prototypes) of the positive anchors, cropped to
+    the gt box and divided by its area, averaged over them; the gain not applied.
+    ``gt_masks`` (M, mh, mw): the masks of the rows ``context.targets.rows`` points at."""
+    proto = output["proto"][context.images].float()                              # (b, 32, mh, mw)
+    coef = output["mask_coef"][context.images].float()                           # (b, 32, A)
+    _, num_protos, mask_h, mask_w = proto.shape
+    height, width = context.image_shape
+    to_mask_units = proto.new_tensor([mask_w / width, mask_h / height] * 2)
+    foreground = context.assignment.foreground
+    rows = context.targets.rows.gather(1, context.assignment.gt_index)
+    gt_masks = gt_masks.to(proto.device)
+    if gt_masks.shape[-2:] != (mask_h, mask_w) and gt_masks.shape[0]:
+        gt_masks = F.interpolate(gt_masks[None].float(), (mask_h, mask_w), mode="nearest")[0]
+
+    total = proto.sum() * 0.0 + coef.sum() * 0.0
+    for i in range(proto.shape[0]):
+        positive = foreground[i]
+        if not positive.any():
+            continue
+        logits = coef[i][:, positive].T @ proto[i].view(num_protos, -1)
+        logits = logits.view(-1, mask_h, mask_w)                                  # (n, mh, mw)
+        target = gt_masks[rows[i][positive]].float()
+        bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+        boxes = context.assignment.boxes[i][positive] * to_mask_units
+        area = box_area(boxes).clamp(min=1.0)
+        total = total + (crop_mask(bce, boxes).sum(dim=(1, 2)) / area).sum()
+    return total / foreground.sum().clamp(min=1)
+
+
+def zero_connected(output: dict) -> torch.Tensor:
     """A zero that depends on every tensor of ``output``, so backward sees the whole graph."""
     tensors = [t for value in output.values()
                for t in (value if isinstance(value, (list, tuple)) else [value])]
@@ -153,34 +220,21 @@ class DetectionLoss:
                     else task_batch["labelled"].to(device).bool())
         images = labelled.nonzero().squeeze(1)
         if images.numel() == 0:
-            zero = _zero_connected(output)
+            zero = zero_connected(output)
             return {name: zero for name in self.components}
 
-        pred = torch.cat([f.flatten(2) for f in feats], dim=2)[images].float()   # (b, no, A)
-        pred_dist = pred[:, :4 * self.reg_max].transpose(1, 2)                    # (b, A, 64)
-        pred_logits = pred[:, 4 * self.reg_max:].transpose(1, 2)                  # (b, A, nc)
-        points, strides = make_anchors([tuple(f.shape[-2:]) for f in feats], self.strides,
-                                       device=device)
-        pred_boxes = dist2bbox(decode_distances(pred_dist, self.reg_max), points)  # grid units
-
+        pred = split_predictions(feats, images, self.reg_max, self.strides)
         targets = gather_targets(task_batch, images, batch_size, device)
-        assignment = self.assigner(pred_logits.detach().sigmoid(), pred_boxes.detach() * strides,
-                                   points * strides, targets.labels, targets.boxes, targets.valid)
+        assignment = self.assigner(pred.logits.detach().sigmoid(), pred.boxes.detach() * pred.strides,
+                                   pred.points * pred.strides, targets.labels, targets.boxes,
+                                   targets.valid)
         score_sum = assignment.scores.sum().clamp(min=1.0)
-        cls = F.binary_cross_entropy_with_logits(pred_logits, assignment.scores,
+        cls = F.binary_cross_entropy_with_logits(pred.logits, assignment.scores,
                                                  reduction="sum") / score_sum
-
-        foreground = assignment.foreground
-        weight = assignment.scores.sum(dim=-1)[foreground]                        # (n,)
-        target_grid = assignment.boxes / strides                                  # (b, A, 4)
-        ciou = bbox_ciou(pred_boxes[foreground], target_grid[foreground])
-        box = ((1.0 - ciou) * weight).sum() / score_sum
-        target_dist = bbox2dist(points, target_grid, self.reg_max)[foreground]
-        dfl = (dfl_loss(pred_dist[foreground], target_dist, self.reg_max) * weight).sum() / score_sum
-
+        box, dfl = box_losses(pred, assignment, score_sum, self.reg_max)
         losses = {"box": box * self.gains["box"], "cls": cls * self.gains["cls"],
                   "dfl": dfl * self.gains["dfl"]}
-        context = LossContext(images, targets, assignment, points, strides, image_shape)
+        context = LossContext(images, targets, assignment, pred.points, pred.strides, image_shape)
         losses.update(self.instance_losses(output, task_batch, context))
         return losses
 
@@ -197,31 +251,7 @@ class SegmentationLoss(DetectionLoss):
 
     def instance_losses(self, output: dict, task_batch: dict, context: LossContext
                         ) -> dict[str, torch.Tensor]:
-        proto = output["proto"][context.images].float()                          # (b, 32, mh, mw)
-        coef = output["mask_coef"][context.images].float()                       # (b, 32, A)
-        _, num_protos, mask_h, mask_w = proto.shape
-        height, width = context.image_shape
-        to_mask_units = proto.new_tensor([mask_w / width, mask_h / height] * 2)
-        foreground = context.assignment.foreground
-        rows = context.targets.rows.gather(1, context.assignment.gt_index)
-        gt_masks = task_batch["masks"].to(proto.device)
-        if gt_masks.shape[-2:] != (mask_h, mask_w) and gt_masks.shape[0]:
-            gt_masks = F.interpolate(gt_masks[None].float(), (mask_h, mask_w), mode="nearest")[0]
-
-        total = proto.sum() * 0.0 + coef.sum() * 0.0
-        for i in range(proto.shape[0]):
-            positive = foreground[i]
-            if not positive.any():
-                continue
-            logits = coef[i][:, positive].T @ proto[i].view(num_protos, -1)
-            logits = logits.view(-1, mask_h, mask_w)                              # (n, mh, mw)
-            target = gt_masks[rows[i][positive]].float()
-            bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
-            boxes = context.assignment.boxes[i][positive] * to_mask_units
-            area = box_area(boxes).clamp(min=1.0)
-            total = total + (crop_mask(bce, boxes).sum(dim=(1, 2)) / area).sum()
-        seg = total / foreground.sum().clamp(min=1)
-        return {"seg": seg * self.gains["box"]}
+        return {"seg": mask_loss(output, task_batch["masks"], context) * self.gains["box"]}
 
 
 class PoseLoss(DetectionLoss):
@@ -272,21 +302,34 @@ class MultiTaskLoss:
     """The weighted sum of the task losses of a multi-task model.
 
     ``model_or_specs``: a model with ``.specs`` (dict name -> TaskSpec), such a dict, or a
-    list of TaskSpecs. ``weights``: per-task multipliers (default 1).
+    list of TaskSpecs. ``weights``: per-task multipliers (default 1). ``shared_geometry``:
+    the groups of tasks that share one instance branch (default: the model's), each scored
+    by :class:`model.shared_geometry_loss.SharedGeometryLoss`.
     """
 
     def __init__(self, model_or_specs, weights: dict[str, float] | None = None,
-                 gains: dict[str, float] | None = None) -> None:
+                 gains: dict[str, float] | None = None,
+                 shared_geometry: list[list[str]] | None = None) -> None:
+        # Imported here: the shared-geometry loss is built from this module's terms.
+        from model.shared_geometry import check_groups
+        from model.shared_geometry_loss import SharedGeometryLoss
+
         specs = getattr(model_or_specs, "specs", model_or_specs)
         if not isinstance(specs, dict):
             specs = {spec.name: spec for spec in specs}
         unknown = sorted(set(weights or {}) - set(specs))
         if unknown:
             raise TeelabError(f"loss weights name unknown tasks: {', '.join(unknown)}")
+        if shared_geometry is None:
+            shared_geometry = getattr(model_or_specs, "shared_geometry", [])
+        groups = check_groups(shared_geometry, specs)
+        grouped = {task for group in groups for task in group}
         self.specs: dict[str, TaskSpec] = dict(specs)
         self.weights = {name: float((weights or {}).get(name, 1.0)) for name in specs}
         self.task_losses = {name: LOSS_BY_TYPE[spec.type](spec, gains=gains)
-                            for name, spec in specs.items()}
+                            for name, spec in specs.items() if name not in grouped}
+        self.group_losses = [SharedGeometryLoss([specs[t] for t in group], gains=gains)
+                             for group in groups]
 
     def __call__(self, outputs: dict[str, dict], batch: dict
                  ) -> tuple[torch.Tensor, dict[str, dict[str, float]]]:
@@ -294,21 +337,32 @@ class MultiTaskLoss:
 
         A task missing from ``batch["tasks"]`` counts as unlabelled on every image. Returns
         the total (scalar tensor) and, per task, each component as a float (gains applied,
-        task weight not).
+        task weight not); a shared-geometry group reports its box, dfl and seg under its
+        name (``state+layer``) and each task's cls under the task.
         """
         image_shape = tuple(batch["images"].shape[-2:])
         labels = batch.get("tasks", {})
         total = batch["images"].new_zeros(())
         named_parts: list[tuple[str, str, torch.Tensor]] = []
         for name, output in outputs.items():
-            if name not in self.task_losses:
+            if name not in self.specs:
                 raise TeelabError(f"the model gave an output for task {name!r}, which the loss "
-                                  f"does not know (known: {', '.join(self.task_losses)})")
+                                  f"does not know (known: {', '.join(self.specs)})")
+            if name not in self.task_losses:
+                continue
             parts = self.task_losses[name](output, labels.get(name), image_shape)
             total = total + self.weights[name] * sum(parts.values())
             named_parts += [(name, component, value) for component, value in parts.items()]
+        for group in self.group_losses:
+            present = {task: outputs[task] for task in group.specs if task in outputs}
+            if not present:
+                continue
+            for key, parts in group(present, labels, image_shape).items():
+                weight = self.weights.get(key, sum(self.weights[task] for task in present))
+                total = total + weight * sum(parts.values())
+                named_parts += [(key, component, value) for component, value in parts.items()]
         values = torch.stack([v.detach() for *_, v in named_parts]).tolist() if named_parts else []
         report: dict[str, dict[str, float]] = {name: {} for name in outputs}
         for (name, component, _), value in zip(named_parts, values, strict=True):
-            report[name][component] = value
+            report.setdefault(name, {})[component] = value
         return total, report

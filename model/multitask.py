@@ -1,4 +1,8 @@
-"""The hard-sharing multi-task network: one backbone, then one neck and head per task."""
+"""The hard-sharing multi-task network: one backbone, then one neck and head per task.
+
+A branch may also serve several segment tasks that label the same shapes (one neck and
+one instance head, a class branch each: :mod:`model.shared_geometry`).
+"""
 
 from __future__ import annotations
 
@@ -25,8 +29,17 @@ class TaskBranch(nn.Module):
                               f"got {head.task_type}")
         self.spec, self.neck, self.head = spec, neck, head
 
+    @property
+    def specs(self) -> dict[str, TaskSpec]:
+        return {self.spec.name: self.spec}
+
     def forward(self, features: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> dict:
         return self.head(self.neck(features))
+
+    def task_outputs(self, features: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+                     tasks: list[str]) -> dict:
+        """``{task: head output}``, the interface every kind of branch shares."""
+        return {self.spec.name: self(features)}
 
 
 class MultiTaskModel(nn.Module):
@@ -34,6 +47,8 @@ class MultiTaskModel(nn.Module):
 
     The backbone runs once per call, whatever the number of tasks; ``tasks`` picks a
     subset (all tasks by default). Head outputs are described in :mod:`model.heads`.
+    ``tasks`` (the module) holds the branches by name: a task's own name, or for a
+    shared-geometry branch its tasks joined by ``+`` (``state+layer``).
     """
 
     strides = STRIDES
@@ -45,7 +60,22 @@ class MultiTaskModel(nn.Module):
 
     @property
     def specs(self) -> dict[str, TaskSpec]:
-        return {name: branch.spec for name, branch in self.tasks.items()}
+        return {name: spec for branch in self.tasks.values() for name, spec in branch.specs.items()}
+
+    @property
+    def shared_geometry(self) -> list[list[str]]:
+        """The groups of tasks that share one instance branch, in branch order."""
+        return [list(branch.specs) for branch in self.tasks.values() if len(branch.specs) > 1]
+
+    def branch_name(self, task: str) -> str:
+        """The name of the branch that serves ``task`` (its own, or its group's)."""
+        for name, branch in self.tasks.items():
+            if task in branch.specs:
+                return name
+        raise TeelabError(f"model has no task {task}; it has {', '.join(self.specs)}")
+
+    def branch_of(self, task: str) -> nn.Module:
+        return self.tasks[self.branch_name(task)]
 
     @property
     def scale(self) -> str:
@@ -57,10 +87,16 @@ class MultiTaskModel(nn.Module):
         return variants.pop() if len(variants) == 1 else "mixed"
 
     def forward(self, images: torch.Tensor, tasks: Iterable[str] | None = None) -> dict:
-        names = list(self.tasks) if tasks is None else list(tasks)
-        unknown = [name for name in names if name not in self.tasks]
+        specs = self.specs
+        names = list(specs) if tasks is None else list(tasks)
+        unknown = [name for name in names if name not in specs]
         if unknown:
             raise TeelabError(f"model has no task {', '.join(unknown)}; "
-                              f"it has {', '.join(self.tasks)}")
+                              f"it has {', '.join(specs)}")
         features = self.backbone(images)
-        return {name: self.tasks[name](features) for name in names}
+        outputs = {}
+        for branch in self.tasks.values():
+            wanted = [name for name in branch.specs if name in names]
+            if wanted:
+                outputs.update(branch.task_outputs(features, wanted))
+        return {name: outputs[name] for name in names}

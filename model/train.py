@@ -53,6 +53,8 @@ class TrainConfig:
     tasks: list[str] | None = None
     head: str = "hyctas"
     task_heads: dict[str, str] = field(default_factory=dict)  # per-task head variant overrides
+    # Groups of segment tasks that share one instance branch (model/shared_geometry.py)
+    shared_geometry: list[list[str]] = field(default_factory=list)
     scale: str = "n"
     imgsz: int = 640
     epochs: int = 100

@@ -15,7 +15,7 @@ from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 from model.augment import AugmentConfig
 from model.build import build_model
 from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
-from model.compose import add_task, set_head
+from model.compose import add_task, set_head, share_geometry
 from model.data import MultiTaskDataset, PartsCropDataset, make_loader
 from model.data_index import specs_from_folder
 from model.dataset_folder import check_dataset_folder, task_file
@@ -158,7 +158,8 @@ def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
 
 def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
     """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
-    with the heads of ``config.task_heads``; ``--resume`` keeps the run's own heads."""
+    with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
+    group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
     model, parent = _starting_model(config, wanted)
     if not config.resume:
         for task, variant in config.task_heads.items():
@@ -166,6 +167,8 @@ def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | Non
                 raise TeelabError(f"--task-heads names {task!r}, which is not trained "
                                   f"(tasks: {', '.join(wanted)})")
             set_head(model, task, variant)
+        for group in config.shared_geometry:
+            share_geometry(model, list(group))
     return model, parent
 
 
@@ -178,8 +181,8 @@ def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | No
         model, meta = load_checkpoint(last)
         return model, meta.get("parent")
     if config.weights is None:
-        return build_model([folder_specs[t] for t in wanted], scale=config.scale,
-                           head=config.head), None
+        return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
+                           shared_geometry=config.shared_geometry), None
     model, _ = load_checkpoint(config.weights)
     for name in wanted:
         if name not in model.specs:

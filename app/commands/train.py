@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-heads", type=task_heads, default={}, metavar="TASK=HEAD,...",
                    help="per-task head variants, e.g. layer=yolov8,parts=yolov8; with "
                         "--weights the task keeps its neck and whatever head weights fit")
+    p.add_argument("--shared-geometry", type=comma_list, action="append", default=[],
+                   metavar="TASK,TASK", help="these segment tasks (e.g. state,layer) share one "
+                   "instance branch (neck, boxes, masks) and keep their own class outputs; "
+                   "with --weights the branch starts from the first task's; may be repeated")
     p.add_argument("--scale", choices=("n", "s", "m", "l", "x"), default="n")
     p.add_argument("--imgsz", type=image_size, default=None,
                    help="input size (default 640; with --from-active, the active model's)")
@@ -75,7 +79,7 @@ def config_from_args(args: argparse.Namespace, data: Path, out: Path):
 
     return TrainConfig(
         data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
-        scale=args.scale,
+        shared_geometry=getattr(args, "shared_geometry", []), scale=args.scale,
         imgsz=args.imgsz or 640, epochs=args.epochs, batch=args.batch, lr=args.lr,
         optimizer=args.optimizer, schedule=args.schedule, workers=args.workers, seed=args.seed,
         weights=args.weights, resume=args.resume, device=args.device, augment=args.augment,
