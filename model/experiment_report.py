@@ -24,7 +24,7 @@ def _delta(after: dict | None, before: dict | None, task: str) -> str:
     return f"{after[task]['map'] - before[task]['map']:+.3f}"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return lines + ["| " + " | ".join(row) + " |" for row in rows]
 
@@ -33,7 +33,7 @@ def _scores(results: dict, run: str) -> dict | None:
     return results["runs"].get(run, {}).get("scores")
 
 
-def _duration(seconds: float) -> str:
+def duration(seconds: float) -> str:
     minutes, secs = divmod(round(seconds), 60)
     hours, minutes = divmod(minutes, 60)
     return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min {secs:02d} s"
@@ -43,12 +43,12 @@ def _header(results: dict) -> list[str]:
     config, data = results["config"], results["data"]
     splits = ", ".join(f"{n} {s}" for s, n in sorted(data["images"].items()))
     instances = ", ".join(f"{t} {v['instances']}" for t, v in data["tasks"].items())
-    runs = ", ".join(f"{name} {_duration(run['seconds'])}" for name, run in results["runs"].items())
+    runs = ", ".join(f"{name} {duration(run['seconds'])}" for name, run in results["runs"].items())
     return [
         "# The seed paper's comparisons on this dataset", "",
         f"- Data: `{data['folder']}`: {splits} images; instances: {instances}.",
         f"- Machine: {results['machine']}.",
-        f"- Started {results['started']}; took {_duration(results['seconds'])} in all ({runs}).",
+        f"- Started {results['started']}; took {duration(results['seconds'])} in all ({runs}).",
         f"- Every run: scale {config['scale']}, imgsz {config['imgsz']}, {config['epochs']} epochs "
         f"(fine-tunes a third of that), batch {config['batch']}, augment {config['augment']}, "
         f"AdamW, seed {config['seed']}"
@@ -65,7 +65,7 @@ def _table_one(results: dict, tasks: list[str]) -> list[str]:
         rows.append([task, *_pair(single, task), *_pair(multi, task), _delta(multi, single, task)])
     costs = results.get("costs", {}).get("hyctas")
     lines = ["## Table I: each task alone against the multi-task model (hyctas head)", ""]
-    lines += _table(["task", "single mAP50", "single mAP50-95", "MTL mAP50", "MTL mAP50-95",
+    lines += markdown_table(["task", "single mAP50", "single mAP50-95", "MTL mAP50", "MTL mAP50-95",
                      "MTL - single (mAP50-95)"], rows)
     if costs:
         lines += ["", f"Parameters: {costs['singles']['params']:,} for the single-task models "
@@ -81,7 +81,7 @@ def _table_three(results: dict) -> list[str]:
     lines = ["## Table III: single-task models one after another against the multi-task model", "",
              f"Batch 1 at {results['config']['imgsz']} px, random input, median of "
              f"{results['config']['bench_repeats']} runs; predicted from GFLOPs.", ""]
-    return lines + _table(["head", "tasks", "single-task FPS", "MTL FPS", "speed-up", "predicted"],
+    return lines + markdown_table(["head", "tasks", "single-task FPS", "MTL FPS", "speed-up", "predicted"],
                           rows) + [""]
 
 
@@ -96,7 +96,7 @@ def _table_four(results: dict, tasks: list[str]) -> list[str]:
         rows.append(["GFLOPs", f"{costs['yolov8']['mtl']['gflops']:.2f}", "",
                      f"{costs['hyctas']['mtl']['gflops']:.2f}", "", ""])
     lines = ["## Table IV: the yolov8 head against the hyctas head (multi-task model)", ""]
-    return lines + _table(["task", "yolov8 mAP50", "yolov8 mAP50-95", "hyctas mAP50",
+    return lines + markdown_table(["task", "yolov8 mAP50", "yolov8 mAP50-95", "hyctas mAP50",
                            "hyctas mAP50-95", "hyctas - yolov8 (mAP50-95)"], rows) + [""]
 
 
@@ -108,7 +108,7 @@ def _table_five(results: dict, tasks: list[str]) -> list[str]:
     lines = ["## Table V: transfer between models", "",
              f"(a) \"lw\": the single-task models composed into one, backbone from {backbone}, "
              "each task's own neck and head, no further training.", ""]
-    lines += _table(["task", "single mAP50", "single mAP50-95", "lw mAP50", "lw mAP50-95",
+    lines += markdown_table(["task", "single mAP50", "single mAP50-95", "lw mAP50", "lw mAP50-95",
                      "lw - single (mAP50-95)"], rows)
     main, tuned, aux = (_scores(results, name) for name in ("main", "main-ft", "main-ft-aux"))
     added = next((t for t in results["runs"].get("main-ft-aux", {}).get("tasks", [])
@@ -118,7 +118,7 @@ def _table_five(results: dict, tasks: list[str]) -> list[str]:
              _delta(aux, tuned, task)] for task in results["runs"].get("main", {}).get("tasks", [])]
     lines += ["", f"(b) Adding the auxiliary task `{added}`: the model of the other tasks, then "
                   f"{ft_epochs} more epochs from it without and with a `{added}` branch added.", ""]
-    lines += _table(["task", "base mAP50", "base mAP50-95", "+ft mAP50", "+ft mAP50-95",
+    lines += markdown_table(["task", "base mAP50", "base mAP50-95", "+ft mAP50", "+ft mAP50-95",
                      f"+ft with {added} mAP50", f"+ft with {added} mAP50-95",
                      "with - without (mAP50-95)"], rows)
     return lines + [""]

@@ -26,12 +26,14 @@ import torch
 import torch.nn.functional as F
 
 from model.anchors import STRIDES
-from model.assigner import TaskAlignedAssigner
+from model.assigner import Assignment, TaskAlignedAssigner
 from model.errors import TeelabError
 from model.loss import (
     GAINS,
     REG_MAX,
     LossContext,
+    PaddedTargets,
+    Predictions,
     box_losses,
     gather_targets,
     mask_loss,
@@ -110,6 +112,25 @@ def collect_garments(tasks: list[str], labels: dict[str, dict], labelled: dict[s
     return garments
 
 
+@dataclass
+class GroupTargets:
+    """One batch's targets for a group, over the b images some task of it labels.
+
+    ``shapes``: the one assignment (one class: the garment), whose positives, boxes and
+    scores drive box, DFL and mask terms; ``classes``: per task, the same positives with
+    that task's class targets; ``labelled``: per task, which of the b images it labels.
+    """
+
+    tasks: list[str]
+    images: torch.Tensor
+    garments: Garments
+    padded: PaddedTargets
+    labelled: dict[str, torch.Tensor]
+    preds: dict[str, Predictions]
+    shapes: Assignment
+    classes: dict[str, Assignment]
+
+
 class SharedGeometryLoss:
     """One group's loss: ``{group name: {box, dfl, seg}, task: {cls}, ...}``."""
 
@@ -126,6 +147,30 @@ class SharedGeometryLoss:
                  image_shape: tuple[int, int]) -> dict[str, dict[str, torch.Tensor]]:
         """``outputs``: the train-mode outputs of the group's tasks that the model ran;
         ``labels``: the batch's ``tasks`` (a task missing there is unlabelled)."""
+        found = self.targets(outputs, labels)
+        if found is None:
+            zero = sum(zero_connected(output) for output in outputs.values())
+            return {self.name: {c: zero for c in GEOMETRY_COMPONENTS},
+                    **{task: {"cls": zero} for task in outputs}}
+        geometry = found.preds[found.tasks[0]]  # every task's boxes are these, by construction
+        score_sum = found.shapes.scores.sum().clamp(min=1.0)
+        box, dfl = box_losses(geometry, found.shapes, score_sum, self.reg_max)
+        context = LossContext(found.images, found.padded, found.shapes, geometry.points,
+                              geometry.strides, image_shape)
+        seg = mask_loss(outputs[found.tasks[0]], found.garments.masks, context)
+        losses = {self.name: {"box": box * self.gains["box"], "dfl": dfl * self.gains["dfl"],
+                              "seg": seg * self.gains["box"]}}
+        for task in found.tasks:
+            chosen = found.labelled[task]
+            logits, wanted = found.preds[task].logits[chosen], found.classes[task].scores[chosen]
+            cls = (F.binary_cross_entropy_with_logits(logits, wanted, reduction="sum")
+                   / wanted.sum().clamp(min=1.0)) if chosen.any() else found.preds[task].logits.sum() * 0.0
+            losses[task] = {"cls": cls * self.gains["cls"]}
+        return losses
+
+    def targets(self, outputs: dict[str, dict], labels: dict[str, dict]) -> GroupTargets | None:
+        """The one assignment of the batch's garments and each task's class targets, or
+        None when no task of the group labels any image of the batch."""
         tasks = [task for task in self.specs if task in outputs]
         feats = outputs[tasks[0]]["feats"]
         batch_size, device = feats[0].shape[0], feats[0].device
@@ -134,43 +179,26 @@ class SharedGeometryLoss:
                     for task in tasks}
         images = torch.stack(list(labelled.values())).any(dim=0).nonzero().squeeze(1)
         if images.numel() == 0:
-            zero = sum(zero_connected(outputs[task]) for task in tasks)
-            return {self.name: {c: zero for c in GEOMETRY_COMPONENTS},
-                    **{task: {"cls": zero} for task in tasks}}
-
+            return None
         mask_shape = next((tuple(labels[t]["masks"].shape[-2:]) for t in tasks
                            if "masks" in labels.get(t, {})), tuple(outputs[tasks[0]]["proto"].shape[-2:]))
         garments = collect_garments(tasks, labels, labelled, mask_shape, device)
-        targets = gather_targets({"batch_idx": garments.batch_idx, "boxes": garments.boxes,
-                                  "cls": torch.zeros_like(garments.batch_idx)},
-                                 images, batch_size, device)
-        rows = targets.rows.clamp(min=0)
-        task_labels = {task: torch.where(targets.valid, garments.labels[task][rows],
+        padded = gather_targets({"batch_idx": garments.batch_idx, "boxes": garments.boxes,
+                                 "cls": torch.zeros_like(garments.batch_idx)}, images, batch_size, device)
+        rows = padded.rows.clamp(min=0)
+        task_labels = {task: torch.where(padded.valid, garments.labels[task][rows],
                                          torch.full_like(rows, -1)) for task in tasks}
-        labelled_here = {task: labelled[task][images] for task in tasks}                # (b,)
+        labelled_here = {task: labelled[task][images] for task in tasks}
         preds = {task: split_predictions(outputs[task]["feats"], images, self.reg_max, self.strides)
                  for task in tasks}
-        geometry = preds[tasks[0]]  # every task's boxes are these, by construction
-
-        score = self._garment_scores(preds, task_labels, labelled_here)
-        match = self.assigner.match(score, geometry.boxes.detach() * geometry.strides,
-                                    geometry.points * geometry.strides, targets.boxes, targets.valid)
-        shapes = match.assignment(torch.zeros_like(rows), targets.boxes, 1)
-        score_sum = shapes.scores.sum().clamp(min=1.0)
-        box, dfl = box_losses(geometry, shapes, score_sum, self.reg_max)
-        context = LossContext(images, targets, shapes, geometry.points, geometry.strides, image_shape)
-        seg = mask_loss(outputs[tasks[0]], garments.masks, context)
-        losses = {self.name: {"box": box * self.gains["box"], "dfl": dfl * self.gains["dfl"],
-                              "seg": seg * self.gains["box"]}}
-        for task in tasks:
-            chosen = labelled_here[task]
-            logits = preds[task].logits[chosen]
-            classes = match.assignment(task_labels[task], targets.boxes, self.specs[task].num_classes)
-            wanted = classes.scores[chosen]
-            cls = (F.binary_cross_entropy_with_logits(logits, wanted, reduction="sum")
-                   / wanted.sum().clamp(min=1.0)) if chosen.any() else preds[task].logits.sum() * 0.0
-            losses[task] = {"cls": cls * self.gains["cls"]}
-        return losses
+        geometry = preds[tasks[0]]
+        match = self.assigner.match(self._garment_scores(preds, task_labels, labelled_here),
+                                    geometry.boxes.detach() * geometry.strides,
+                                    geometry.points * geometry.strides, padded.boxes, padded.valid)
+        classes = {task: match.assignment(task_labels[task], padded.boxes, self.specs[task].num_classes)
+                   for task in tasks}
+        return GroupTargets(tasks, images, garments, padded, labelled_here, preds,
+                            match.assignment(torch.zeros_like(rows), padded.boxes, 1), classes)
 
     @staticmethod
     def _garment_scores(preds: dict, task_labels: dict[str, torch.Tensor],

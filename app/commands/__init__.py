@@ -12,7 +12,7 @@ COMMANDS: dict[str, str] = {
     "bench": "time single-task models against one multi-task model",
     "info": "parameters and GFLOPs of a model, per backbone, neck and head",
     "compose": "build a multi-task checkpoint from single-task ones",
-    "experiment": "re-run the seed paper's comparisons on a dataset",
+    "experiment": "re-run the seed paper's comparisons, or shared geometry against separate branches",
     "models": "list model versions, or promote one",
     "serve": "start the labelling UI",
     "demo": "create a demo workspace, pre-annotate it and serve it",

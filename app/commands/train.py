@@ -5,20 +5,17 @@ import json
 import os
 from pathlib import Path
 
-from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
+from app.argtypes import (
+    comma_list,
+    image_size,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    task_heads,
+)
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
 from model.errors import TeelabError
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="input size (default 640; with --from-active, the active model's)")
     p.add_argument("--epochs", type=positive_int, default=100)
     p.add_argument("--batch", type=positive_int, default=16)
-    p.add_argument("--lr", type=_positive_float, default=None,
+    p.add_argument("--lr", type=positive_float, default=None,
                    help="initial learning rate (default: 1e-3 for adamw, 0.01 for sgd)")
     p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw")
     p.add_argument("--schedule", choices=("cosine", "step"), default="cosine")
