@@ -18,13 +18,13 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from model.backbone import build_backbone
-from model.build import build_branches
-from model.dataset_folder import read_json, write_json_atomic
-from model.errors import TeelabError
-from model.multitask import MultiTaskModel
-from model.shared_geometry import check_groups
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
+from model.net.backbone import build_backbone
+from model.net.build import build_branches
+from model.net.multitask import MultiTaskModel
+from model.net.shared_geometry import check_groups
+from model.net.tasks import TaskSpec
 
 FORMAT = "teelab-checkpoint/1"
 _LISTED = 5  # how many mismatching names an error spells out

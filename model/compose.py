@@ -9,11 +9,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.build import build_branch, build_shared_branch
-from model.errors import TeelabError
-from model.multitask import MultiTaskModel, TaskBranch
-from model.shared_geometry import group_name
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.build import build_branch, build_shared_branch
+from model.net.multitask import MultiTaskModel, TaskBranch
+from model.net.shared_geometry import group_name
+from model.net.tasks import TaskSpec
 
 Source = str | Path | MultiTaskModel
 

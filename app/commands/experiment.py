@@ -7,7 +7,7 @@ from pathlib import Path
 
 from app.argtypes import comma_list, image_size, non_negative_int, positive_float, positive_int
 from app.console import data_warnings_on_stderr
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _paper(args: argparse.Namespace) -> dict:
-    from model.experiment import ExperimentConfig, run_paper
+    from model.train.experiment import ExperimentConfig, run_paper
 
     return run_paper(ExperimentConfig(
         data=args.data, out=args.out, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
@@ -57,7 +57,7 @@ def _paper(args: argparse.Namespace) -> dict:
 
 
 def _geometry(args: argparse.Namespace) -> dict:
-    from model.experiment_geometry import GeometryConfig, run_geometry
+    from model.train.experiment_geometry import GeometryConfig, run_geometry
 
     if args.weights is not None and not Path(str(args.weights) + ".json").is_file() \
             and not Path(args.weights).with_suffix(".json").is_file():

@@ -15,7 +15,7 @@ from app.argtypes import (
 )
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -72,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, data: Path, out: Path):
-    from model.train import TrainConfig
+    from model.train.loop import TrainConfig
 
     return TrainConfig(
         data=data, out=out, tasks=args.tasks, head=args.head, task_heads=args.task_heads,
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         raise TeelabError(f"{args.weights}: no such checkpoint (NAME.safetensors + NAME.json)")
     if args.resume and args.out is None:
         raise TeelabError("--resume needs --out RUN, the run to continue")
-    from model.train import train
+    from model.train.loop import train
 
     out = args.out or default_run_folder(Path("runs"))
     epoch_data = None

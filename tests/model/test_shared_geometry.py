@@ -13,13 +13,13 @@ import json
 import pytest
 import torch
 
-from model.build import build_model
+from common.errors import TeelabError
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.compose import set_head, share_geometry
-from model.errors import TeelabError
-from model.loss import MultiTaskLoss
-from model.shared_geometry_loss import SharedGeometryLoss, collect_garments
-from model.tasks import TaskSpec
+from model.net.build import build_model
+from model.net.tasks import TaskSpec
+from model.train.loss import MultiTaskLoss
+from model.train.shared_geometry_loss import SharedGeometryLoss, collect_garments
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"))
 LAYER = TaskSpec("layer", "segment", ("top", "occluded"))
@@ -224,8 +224,8 @@ def test_the_loss_reports_the_group_once_and_trains_both_class_branches():
 
 
 def test_the_batch_carries_the_annotation_ids_that_pair_a_garment(tmp_path):
-    from model.data import MultiTaskDataset, collate
-    from model.data_index import specs_from_folder
+    from model.data.data_index import specs_from_folder
+    from model.data.datasets import MultiTaskDataset, collate
     from tests.dataset_factory import make_dataset
 
     make_dataset(tmp_path, n=2, garments=2)

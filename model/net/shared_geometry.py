@@ -6,9 +6,9 @@ shape. :class:`SharedGeometryBranch` gives such tasks one neck and one
 :class:`SharedSegment` head: one box branch, one mask-coefficient branch and one Proto,
 and a class branch per task. Every anchor then proposes one box and one mask, scored
 once per task, and every label of every task trains the same instance segmenter
-(:mod:`model.shared_geometry_loss`: one assignment, a class loss per task).
+(:mod:`model.train.shared_geometry_loss`: one assignment, a class loss per task).
 
-The head's outputs per task have the shape of :class:`model.heads.Segment`'s, so the
+The head's outputs per task have the shape of :class:`model.net.heads.Segment`'s, so the
 post-processing, the Predictor and evaluation treat them as any segment task's; the
 box, ``mask_coef`` and ``proto`` tensors are the same objects in every task's output.
 """
@@ -18,10 +18,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from model.anchors import STRIDES, make_anchors
-from model.blocks import DFL, Proto
-from model.errors import TeelabError
-from model.heads import (
+from common.errors import TeelabError
+from model.net.anchors import STRIDES, make_anchors
+from model.net.blocks import DFL, Proto
+from model.net.heads import (
     MASK_COEFFICIENTS,
     REG_MAX,
     box_branches,
@@ -32,8 +32,8 @@ from model.heads import (
     refine_cells,
     refined,
 )
-from model.neck import PANNeck
-from model.tasks import TaskSpec
+from model.net.neck import PANNeck
+from model.net.tasks import TaskSpec
 
 GROUP_SEPARATOR = "+"  # a shared branch is named after its tasks: "state+layer"
 

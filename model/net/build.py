@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from torch import nn
 
-from model.backbone import build_backbone
-from model.errors import TeelabError
-from model.heads import HEAD_VARIANTS, build_head
-from model.multitask import MultiTaskModel, TaskBranch
-from model.neck import PANNeck
-from model.scales import Scale, get_scale
-from model.shared_geometry import SharedGeometryBranch, SharedSegment, check_groups, group_name
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.backbone import build_backbone
+from model.net.heads import HEAD_VARIANTS, build_head
+from model.net.multitask import MultiTaskModel, TaskBranch
+from model.net.neck import PANNeck
+from model.net.scales import Scale, get_scale
+from model.net.shared_geometry import SharedGeometryBranch, SharedSegment, check_groups, group_name
+from model.net.tasks import TaskSpec
 
 
 def _neck(scale: str | Scale, head: str, in_channels: tuple[int, int, int] | None
@@ -33,7 +33,7 @@ def build_branch(spec: TaskSpec, scale: str | Scale = "n", head: str = "hyctas",
 def build_shared_branch(specs: list[TaskSpec], scale: str | Scale = "n", head: str = "hyctas",
                         in_channels: tuple[int, int, int] | None = None) -> SharedGeometryBranch:
     """One neck and one instance head (boxes, masks) for segment tasks of the same shapes,
-    with a class branch per task (:mod:`model.shared_geometry`)."""
+    with a class branch per task (:mod:`model.net.shared_geometry`)."""
     scale, neck = _neck(scale, head, in_channels)
     shared = SharedSegment(task_classes={spec.name: spec.num_classes for spec in specs},
                            in_channels=neck.out_channels, variant=head,

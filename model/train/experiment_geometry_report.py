@@ -11,7 +11,7 @@ issue 15 sets targets for).
 
 from __future__ import annotations
 
-from model.experiment_report import duration, markdown_table
+from model.train.experiment_report import duration, markdown_table
 
 VAL = "val split"
 

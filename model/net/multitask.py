@@ -1,7 +1,7 @@
 """The hard-sharing multi-task network: one backbone, then one neck and head per task.
 
 A branch may also serve several segment tasks that label the same shapes (one neck and
-one instance head, a class branch each: :mod:`model.shared_geometry`).
+one instance head, a class branch each: :mod:`model.net.shared_geometry`).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
-from model.anchors import STRIDES
-from model.backbone import Backbone
-from model.errors import TeelabError
-from model.heads import Detect
-from model.neck import PANNeck
-from model.tasks import TaskSpec
+from common.errors import TeelabError
+from model.net.anchors import STRIDES
+from model.net.backbone import Backbone
+from model.net.heads import Detect
+from model.net.neck import PANNeck
+from model.net.tasks import TaskSpec
 
 
 class TaskBranch(nn.Module):
@@ -46,7 +46,7 @@ class MultiTaskModel(nn.Module):
     """``model(images (B, 3, H, W), tasks=None) -> {task_name: head_output}``.
 
     The backbone runs once per call, whatever the number of tasks; ``tasks`` picks a
-    subset (all tasks by default). Head outputs are described in :mod:`model.heads`.
+    subset (all tasks by default). Head outputs are described in :mod:`model.net.heads`.
     ``tasks`` (the module) holds the branches by name: a task's own name, or for a
     shared-geometry branch its tasks joined by ``+`` (``state+layer``).
     """

@@ -1,4 +1,4 @@
-"""The loss of a shared-geometry group (:mod:`model.shared_geometry`): one assignment, a
+"""The loss of a shared-geometry group (:mod:`model.net.shared_geometry`): one assignment, a
 class loss per task.
 
 A garment is one instance of the group however many of its tasks label it: its ``state``
@@ -25,10 +25,12 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from model.anchors import STRIDES
-from model.assigner import Assignment, TaskAlignedAssigner
-from model.errors import TeelabError
-from model.loss import (
+from common.errors import TeelabError
+from model.net.anchors import STRIDES
+from model.net.shared_geometry import group_name
+from model.net.tasks import TaskSpec
+from model.train.assigner import Assignment, TaskAlignedAssigner
+from model.train.loss import (
     GAINS,
     REG_MAX,
     LossContext,
@@ -40,8 +42,6 @@ from model.loss import (
     split_predictions,
     zero_connected,
 )
-from model.shared_geometry import group_name
-from model.tasks import TaskSpec
 
 GEOMETRY_COMPONENTS = ("box", "dfl", "seg")
 LOG_FLOOR = 1e-9  # probabilities below this count as this in the geometric mean
@@ -102,7 +102,7 @@ def collect_garments(tasks: list[str], labels: dict[str, dict], labelled: dict[s
             continue
         if "ann_id" not in rows or "piece" not in rows:
             raise TeelabError(f"task {task}: the shared-geometry loss pairs instances by "
-                              "annotation id, and the batch has no ann_id/piece (model.data.collate gives them)")
+                              "annotation id, and the batch has no ann_id/piece (model.data.datasets.collate gives them)")
         rows = {key: value.to(device) for key, value in rows.items()}
         image = rows["batch_idx"].long()
         chosen = labelled[task][image] if image.numel() else image.bool()

@@ -1,19 +1,19 @@
 """``teelab experiment geometry``: shared garment geometry against the paper's separate branches.
 
-Two runs of :func:`model.train.train` under the same settings, on the same data and from
+Two runs of :func:`model.train.loop.train` under the same settings, on the same data and from
 the same weights, that differ only in the branches:
 
 - ``separate``: each task its own neck and head (the paper's model; with ``--weights``
   the checkpoint's branches as they are);
 - ``shared``: the tasks of ``group`` (``state,layer``) on one shared-geometry branch
-  (:mod:`model.shared_geometry`; from ``--weights`` it starts from the first task's neck,
+  (:mod:`model.net.shared_geometry`; from ``--weights`` it starts from the first task's neck,
   boxes and masks, each task keeping its class branch).
 
 Each run's ``best`` is scored on the data's val split and on every ``--score`` folder (all
 of its images: folders never trained on, such as the pile benchmark). With ``parallel``
 the two runs train at the same time in two processes, so that on a shared machine they
 see the same load. Each run's wall and CPU seconds are recorded. Everything lands in
-``OUT/results.json`` and ``OUT/report.md`` (:mod:`model.experiment_geometry_report`).
+``OUT/results.json`` and ``OUT/report.md`` (:mod:`model.train.experiment_geometry_report`).
 """
 
 from __future__ import annotations
@@ -26,16 +26,17 @@ from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from model import dataset_folder as df
-from model.bench import machine_description
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from model.checkpoint import load_checkpoint, read_meta, task_specs
-from model.data_index import specs_from_folder
-from model.distributed import pick_device
-from model.errors import TeelabError
-from model.experiment import data_summary
-from model.shared_geometry import check_groups
-from model.train import TrainConfig, train
-from model.trainer_parts import score_model
+from model.data import dataset_folder as df
+from model.data.data_index import specs_from_folder
+from model.eval.bench import machine_description
+from model.net.shared_geometry import check_groups
+from model.train.distributed import pick_device
+from model.train.experiment import data_summary
+from model.train.loop import TrainConfig, train
+from model.train.trainer_parts import score_model
 
 ARMS = ("separate", "shared")
 
@@ -144,10 +145,10 @@ class GeometryExperiment:
 
 def run_geometry(config: GeometryConfig) -> dict:
     """Runs both arms, writes ``results.json`` and ``report.md``; returns the results."""
-    from model.experiment_geometry_report import write_report
+    from model.train.experiment_geometry_report import write_report
 
     results = GeometryExperiment(config).run()
     out = Path(config.out)
-    df.write_json_atomic(out / "results.json", results)
+    write_json_atomic(out / "results.json", results)
     (out / "report.md").write_text(write_report(results), encoding="utf-8")
     return results
