@@ -23,7 +23,8 @@ class Detections:
     """One image's kept detections for one task, in letterboxed input pixels, best first.
 
     ``boxes`` (n, 4) xyxy, ``scores`` (n,), ``classes`` (n,) long, ``mask_coef`` (n, 32)
-    for segment tasks, ``keypoints`` (n, K, 3) for pose tasks (x, y, visibility).
+    for segment tasks, ``keypoints`` (n, K, 3) for pose tasks (x, y, visibility),
+    ``anchors`` (n,) long: the anchor each detection came from.
     """
 
     boxes: torch.Tensor
@@ -31,6 +32,7 @@ class Detections:
     classes: torch.Tensor
     mask_coef: torch.Tensor | None = None
     keypoints: torch.Tensor | None = None
+    anchors: torch.Tensor | None = None
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float,
@@ -92,7 +94,25 @@ def select_detections(output: dict, conf: float = 0.25, iou: float = 0.7, max_de
             boxes=boxes[keep], scores=scores[keep], classes=classes[keep],
             mask_coef=output["mask_coef"][i][anchors] if "mask_coef" in output else None,
             keypoints=output["kpts"][i][anchors] if "kpts" in output else None,
+            anchors=anchors,
         ))
+    return results
+
+
+def detections_at(output: dict, lead: list[Detections], conf: float = 0.25) -> list[Detections]:
+    """Another task's detections at the anchors ``lead`` kept, per image: the same boxes and
+    mask coefficients, this task's best class and score, those under ``conf`` dropped, best
+    first. For tasks that share one instance branch (``model.net.shared_geometry``), so that
+    each of their instances has exactly the shape of one of the lead task's."""
+    results = []
+    for i, kept in enumerate(lead):
+        score, cls = output["scores"][i][kept.anchors].max(dim=-1)
+        order = score.argsort(descending=True)
+        order = order[score[order] > conf]
+        results.append(Detections(
+            boxes=kept.boxes[order], scores=score[order], classes=cls[order],
+            mask_coef=None if kept.mask_coef is None else kept.mask_coef[order],
+            anchors=kept.anchors[order]))
     return results
 
 

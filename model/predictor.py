@@ -16,7 +16,13 @@ from model.mask_crops import MaskCrop, largest_outline
 from model.net.box_ops import pairwise_iou
 from model.net.fuse import inference_input, inference_model
 from model.net.tasks import TaskSpec
-from model.postprocess import Detections, box_mask_crops, decode_mask_crops, select_detections
+from model.postprocess import (
+    Detections,
+    box_mask_crops,
+    decode_mask_crops,
+    detections_at,
+    select_detections,
+)
 
 
 class Instance:
@@ -106,11 +112,15 @@ class Predictor:
 
     ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors) or a
     model with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
+    ``shared_shapes``: tasks on one shared-geometry branch take their first task's kept
+    anchors (the default; see :meth:`_select`); False runs each task's own NMS, as with
+    separate branches, for comparison.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
                  imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
-                 max_det: int = 300, batch_size: int = 8, agnostic: bool = False) -> None:
+                 max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
+                 shared_shapes: bool = True) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
         if given:
@@ -128,6 +138,8 @@ class Predictor:
         self.meta = meta
         self.conf, self.iou, self.max_det = conf, iou, max_det
         self.batch_size, self.agnostic = batch_size, agnostic
+        groups = getattr(model, "shared_geometry", []) if shared_shapes else []
+        self.follows = {task: group[0] for group in groups for task in group[1:]}
 
     def predict(self, images: np.ndarray | list[np.ndarray], tasks: list[str] | None = None,
                 progress: bool = False) -> list[dict[str, list[Instance]]]:
@@ -152,14 +164,26 @@ class Predictor:
         with torch.inference_mode():
             outputs = self.model(inputs, tasks=tasks) if tasks else self.model(inputs)
             per_image: list[dict[str, list[Instance]]] = [{} for _ in images]
-            for task, output in outputs.items():
-                kept = select_detections(output, self.conf, self.iou, self.max_det, self.agnostic)
+            for task, kept in self._select(outputs).items():
+                output = outputs[task]
                 for i, detections in enumerate(kept):
                     _, ratio, pad = prepared[i]
                     proto = output["proto"][i] if "proto" in output else None
                     per_image[i][task] = self._instances(
                         self.specs[task], detections, proto, images[i].shape[:2], ratio, pad)
         return per_image
+
+    def _select(self, outputs: dict[str, dict]) -> dict[str, list[Detections]]:
+        """Per task, each image's detections. Tasks that share one instance branch keep the
+        anchors their first task keeps (its NMS decides the shapes; the others give their
+        classes and scores there), so they never propose different shapes for a garment."""
+        follows = {task: lead for task, lead in self.follows.items()
+                   if task in outputs and lead in outputs}
+        kept = {task: select_detections(output, self.conf, self.iou, self.max_det, self.agnostic)
+                for task, output in outputs.items() if task not in follows}
+        kept.update({task: detections_at(outputs[task], kept[lead], self.conf)
+                     for task, lead in follows.items()})
+        return {task: kept[task] for task in outputs}
 
     def _instances(self, spec: TaskSpec, detections: Detections, proto: torch.Tensor | None,
                    orig_shape: tuple[int, int], ratio: float, pad: tuple[int, int]

@@ -10,7 +10,9 @@ the same weights, that differ only in the branches:
   boxes and masks, each task keeping its class branch).
 
 Each run's ``best`` is scored on the data's val split and on every ``--score`` folder (all
-of its images: folders never trained on, such as the pile benchmark). With ``parallel``
+of its images: folders never trained on, such as the pile benchmark); the shared arm a
+second time with each task's own NMS (``scores_own_nms``), to show what keeping the first
+task's anchors for the whole group (the Predictor's default) changes. With ``parallel``
 the two runs train at the same time in two processes, so that on a shared machine they
 see the same load. Each run's wall and CPU seconds are recorded. Everything lands in
 ``OUT/results.json`` and ``OUT/report.md`` (:mod:`model.train.experiment_geometry_report`).
@@ -91,15 +93,18 @@ def run_arm(train_config: TrainConfig, score: list[Path]) -> dict:
     model, meta = load_checkpoint(result.best)
     tasks = list(model.specs)
     device = str(pick_device(train_config.device))
-    scores = {}
+    scores, own_nms = {}, {}
     for folder in score:
-        present = df.check_dataset_folder(folder)
-        scores[str(folder)] = score_model(model, [t for t in tasks if t in present], folder,
-                                          train_config.imgsz, device, split=None)
+        present = [t for t in tasks if t in df.check_dataset_folder(folder)]
+        scores[str(folder)] = score_model(model, present, folder, train_config.imgsz, device,
+                                          split=None)
+        if model.shared_geometry:  # the same weights, each task choosing its own anchors
+            own_nms[str(folder)] = score_model(model, present, folder, train_config.imgsz, device,
+                                               split=None, shared_shapes=False)
     return {"epochs": result.epochs_done, "steps": meta.get("run", {}).get("steps"),
             "seconds": round(wall_train, 1), "cpu_seconds": round(cpu_train, 1),
             "shared_geometry": meta.get("shared_geometry", []), "val": result.metrics,
-            "scores": scores, "best": str(result.best)}
+            "scores": scores, "scores_own_nms": own_nms, "best": str(result.best)}
 
 
 class GeometryExperiment:

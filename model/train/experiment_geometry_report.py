@@ -42,14 +42,23 @@ def folder_score(report: dict, group: list[str]) -> float | None:
     return sum(values) / len(values) if values else None
 
 
+def _rows(results: dict, folder: str) -> list[tuple[str, dict]]:
+    """(label, report) per arm on ``folder``; the shared arm again with each task's own NMS."""
+    rows = []
+    for arm, run in results["arms"].items():
+        rows.append((arm, run["val"] if folder == VAL else run["scores"].get(folder, {})))
+        if folder in run.get("scores_own_nms", {}):
+            rows.append((f"{arm}, each task's own NMS", run["scores_own_nms"][folder]))
+    return rows
+
+
 def _folder_table(results: dict, folder: str, group: list[str]) -> list[str]:
-    reports = [run["val"] if folder == VAL else run["scores"].get(folder, {})
-               for run in results["arms"].values()]
+    labels, reports = zip(*_rows(results, folder), strict=True)
     tasks = list(dict.fromkeys(task for report in reports for task in report.get("tasks", {})))
     header = ["arm", "garment mask AP50", "garment AP50-95", *[f"{t} mask mAP50" for t in tasks],
               "recall 0-25 / 25-50 / 50-75 / 75-100 % hidden"]
     rows = []
-    for arm, report in zip(results["arms"], reports, strict=True):
+    for arm, report in zip(labels, reports, strict=True):
         garments = _garments(report, group[0])
         recall = garments.get("recall_by_occlusion", {})
         rows.append([arm, f"{garments['segm']['map50']:.3f}" if garments else "-",

@@ -144,14 +144,15 @@ class Session:
 
 
 def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
-                device: str = "cpu", split: str = "val", max_images: int | None = None) -> dict:
+                device: str = "cpu", split: str = "val", max_images: int | None = None,
+                shared_shapes: bool = True) -> dict:
     """The ``eval`` report of ``model`` on ``split`` of ``data`` for ``tasks``.
 
     The predictor keeps the 100 best of conf >= 0.001 per image, as many as COCOeval
     counts; ``max_images`` scores only the split's first images by file name.
     """
     predictor = Predictor(model, device=device, imgsz=imgsz, conf=VAL_CONF, iou=VAL_IOU,
-                          max_det=VAL_MAX_DET)
+                          max_det=VAL_MAX_DET, shared_shapes=shared_shapes)
     return evaluate_model(predictor.predict, [model.specs[t] for t in tasks], data, split=split,
                           tasks=tasks, max_images=max_images)
 
