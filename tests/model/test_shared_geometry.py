@@ -239,3 +239,25 @@ def test_the_batch_carries_the_annotation_ids_that_pair_a_garment(tmp_path):
                                 tuple(state["masks"].shape[-2:]), torch.device("cpu"))
     assert len(garments.batch_idx) == 4
     assert garments.labels["layer"].tolist() == layer["cls"].tolist()
+
+
+def test_the_predictor_gives_every_layer_instance_the_shape_of_a_state_instance():
+    import numpy as np
+
+    from model.predictor import Predictor
+
+    model = shared_model().eval()
+    with torch.no_grad():  # confident everywhere, so that NMS has many boxes to choose from
+        for task in ("state", "layer"):
+            for level in model.tasks["state+layer"].head.cls[task]:
+                level[-1].bias.fill_(2.0)
+    images = [np.random.default_rng(k).integers(0, 255, (IMGSZ, IMGSZ, 3), dtype=np.uint8)
+              for k in range(2)]
+    for result in Predictor(model, imgsz=IMGSZ, conf=0.25).predict(images):
+        assert result["layer"] and len(result["layer"]) <= len(result["state"])
+        shapes = {(inst.box, inst.mask.tobytes()) for inst in result["state"]}
+        assert all((inst.box, inst.mask.tobytes()) in shapes for inst in result["layer"])
+    # Each task's own NMS (as with separate branches) keeps other anchors for layer.
+    own = Predictor(model, imgsz=IMGSZ, conf=0.25, shared_shapes=False).predict(images)
+    assert any((inst.box, inst.mask.tobytes()) not in {(s.box, s.mask.tobytes()) for s in result["state"]}
+               for result in own for inst in result["layer"])
