@@ -13,6 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="schema tasks, or NAME:TYPE:NCLASSES such as coco:segment:80")
     p.add_argument("--head", choices=("hyctas", "yolov8"), default="hyctas")
     p.add_argument("--scale", choices=("n", "s", "m", "l", "x"), default="n")
+    p.add_argument("--shared-geometry", type=comma_list, action="append", default=[],
+                   metavar="TASK,TASK", help="these segment tasks share one instance branch "
+                   "(as teelab train --shared-geometry); listed as one part, e.g. state+layer")
     p.add_argument("--imgsz", type=image_size, default=640)
     p.add_argument("--json", action="store_true")
 
@@ -39,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from model.eval.flops import count_model
     from model.net.build import build_model
 
-    model = build_model(specs, args.scale, args.head)
+    model = build_model(specs, args.scale, args.head, shared_geometry=args.shared_geometry)
     cost = count_model(model, args.imgsz)
     result = {**cost.to_json(), "scale": args.scale, "head": args.head, "imgsz": args.imgsz}
     if args.json:

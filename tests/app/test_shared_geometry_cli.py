@@ -44,6 +44,24 @@ def test_a_shared_geometry_run_is_recorded_and_loads_for_eval_and_predict(data, 
     assert (data / "preds" / "state.json").is_file() and (data / "preds" / "layer.json").is_file()
 
 
+def test_info_lists_the_shared_branch_once_and_it_costs_less(capsys):
+    costs = {}
+    for extra in ((), ("--shared-geometry", "state,layer")):
+        code, out, err = teelab_here(capsys, "info", "--tasks", "state,layer,parts", *extra,
+                                     "--imgsz", "320", "--json")
+        assert code == 0, err
+        costs[extra] = json.loads(out)
+    separate, shared = costs[()], costs[("--shared-geometry", "state,layer")]
+    assert list(shared["tasks"]) == ["state+layer", "parts"]
+    assert shared["tasks"]["parts"] == separate["tasks"]["parts"]
+    assert shared["backbone"] == separate["backbone"]
+    # One neck, box, mask and Proto fewer; the two class branches stay.
+    assert shared["tasks"]["state+layer"]["neck"] == separate["tasks"]["state"]["neck"]
+    assert separate["tasks"]["state"]["head"]["params"] < shared["tasks"]["state+layer"]["head"]["params"] \
+        < separate["tasks"]["state"]["head"]["params"] + separate["tasks"]["layer"]["head"]["params"]
+    assert shared["gflops"] < separate["gflops"] and shared["params"] < separate["params"]
+
+
 @pytest.mark.parametrize("args,message", [
     (("--shared-geometry", "state,nope"), "no task nope"),
     (("--shared-geometry", "state"), "two or more different tasks"),

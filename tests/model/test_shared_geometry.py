@@ -261,3 +261,49 @@ def test_the_predictor_gives_every_layer_instance_the_shape_of_a_state_instance(
     own = Predictor(model, imgsz=IMGSZ, conf=0.25, shared_shapes=False).predict(images)
     assert any((inst.box, inst.mask.tobytes()) not in {(s.box, s.mask.tobytes()) for s in result["state"]}
                for result in own for inst in result["layer"])
+
+
+@pytest.mark.slow
+def test_a_shared_branch_learns_state_and_layer_apart_on_the_same_shapes():
+    """Four drawn scenes, two garments each: state classes vary by scene, layer is top on
+    the left and occluded on the right. The one instance head must find both garments and
+    each class output must say its own task's class for it."""
+    from model.net.box_ops import pairwise_iou
+    from model.predictor import Predictor
+    from tests.model.test_overfit import IMGSZ as SIZE
+    from tests.model.test_overfit import draw_scene, mask_box, recalibrate_batchnorm, training_batch
+
+    torch.manual_seed(0)
+    scenes = [draw_scene(seed) for seed in range(4)]
+    for _, labels in scenes:
+        del labels["parts"]
+    batch = training_batch(scenes)
+    for task in batch["tasks"].values():  # each scene's garments are annotations 0 and 1
+        task["ann_id"] = torch.tensor([k for _, labels in scenes for k in range(len(labels["state"]))])
+        task["piece"] = torch.zeros_like(task["ann_id"])
+    model = build_model([STATE, LAYER], "n", "yolov8", shared_geometry=[["state", "layer"]])
+    loss_fn = MultiTaskLoss(model)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.0)
+    model.train()
+    for _ in range(40):
+        total, _ = loss_fn(model(batch["images"]), batch)
+        optimiser.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        optimiser.step()
+
+    recalibrate_batchnorm(model, batch["images"])
+    predictions = Predictor(model, imgsz=SIZE, conf=0.25).predict([image for image, _ in scenes])
+    for (_, labels), per_task in zip(scenes, predictions, strict=True):
+        for task in ("state", "layer"):
+            found = per_task[task]
+            assert found, f"{task}: nothing predicted"
+            iou = pairwise_iou(torch.tensor([mask_box(m) for m, _ in labels[task]]),
+                               torch.tensor([p.box for p in found]))
+            for g, (mask, class_id) in enumerate(labels[task]):
+                best = int(iou[g].argmax())
+                assert iou[g, best] > 0.5, f"{task} garment {g}: best box IoU {iou[g, best]:.2f}"
+                assert found[best].class_id == class_id, \
+                    f"{task} garment {g}: {found[best].class_name}, not class {class_id}"
+                mask_iou = (found[best].mask & mask).sum() / (found[best].mask | mask).sum()
+                assert mask_iou > 0.5, f"{task} garment {g}: mask IoU {mask_iou:.2f}"
