@@ -198,8 +198,12 @@ def run_paper(config: ExperimentConfig) -> dict:
     from model.train.experiment_report import write_report
 
     results = PaperExperiment(config).run()
-    out = Path(config.out)
-    write_json_atomic(out / "results.json", results)
-    (out / "report.md").write_text(write_report(results), encoding="utf-8")
+    write_results(Path(config.out), results, write_report(results))
     return results
+
+
+def write_results(out: Path, results: dict, report: str) -> None:
+    """An experiment's ``results.json`` and ``report.md``."""
+    write_json_atomic(out / "results.json", results)
+    (out / "report.md").write_text(report, encoding="utf-8")
 

@@ -29,14 +29,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from common.errors import TeelabError
-from common.files import write_json_atomic
 from model.checkpoint import load_checkpoint, read_meta, task_specs
 from model.data import dataset_folder as df
 from model.data.data_index import specs_from_folder
 from model.eval.bench import machine_description
 from model.net.shared_geometry import check_groups
 from model.train.distributed import pick_device
-from model.train.experiment import data_summary
+from model.train.experiment import data_summary, write_results
 from model.train.loop import TrainConfig, train
 from model.train.trainer_parts import score_model
 
@@ -153,7 +152,5 @@ def run_geometry(config: GeometryConfig) -> dict:
     from model.train.experiment_geometry_report import write_report
 
     results = GeometryExperiment(config).run()
-    out = Path(config.out)
-    write_json_atomic(out / "results.json", results)
-    (out / "report.md").write_text(write_report(results), encoding="utf-8")
+    write_results(Path(config.out), results, write_report(results))
     return results
