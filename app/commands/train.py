@@ -8,20 +8,17 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from app.argtypes import comma_list, image_size, non_negative_int, positive_int, task_heads
+from app.argtypes import (
+    comma_list,
+    image_size,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    task_heads,
+)
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
 from common.errors import TeelabError
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,12 +35,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-heads", type=task_heads, default={}, metavar="TASK=HEAD,...",
                    help="per-task head variants, e.g. layer=yolov8,parts=yolov8; with "
                         "--weights the task keeps its neck and whatever head weights fit")
+    p.add_argument("--shared-geometry", type=comma_list, action="append", default=[],
+                   metavar="TASK,TASK", help="these segment tasks (e.g. state,layer) share one "
+                   "instance branch (neck, boxes, masks) and keep their own class outputs; "
+                   "with --weights the branch starts from the first task's; may be repeated")
     p.add_argument("--scale", choices=("n", "s", "m", "l", "x"), default="n")
     p.add_argument("--imgsz", type=image_size, default=None,
                    help="input size (default 640; with --from-active, the active model's)")
     p.add_argument("--epochs", type=positive_int, default=100)
     p.add_argument("--batch", type=positive_int, default=16)
-    p.add_argument("--lr", type=_positive_float, default=None,
+    p.add_argument("--lr", type=positive_float, default=None,
                    help="initial learning rate (default: 1e-3 for adamw, 0.01 for sgd)")
     p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw")
     p.add_argument("--schedule", choices=("cosine", "step"), default="cosine")

@@ -14,7 +14,7 @@ from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 
 from common.errors import TeelabError
 from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
-from model.compose import add_task, set_head
+from model.compose import add_task, set_head, share_geometry
 from model.data.augment import AugmentConfig
 from model.data.data_index import specs_from_folder
 from model.data.dataset_folder import check_dataset_folder, task_file
@@ -146,21 +146,23 @@ class TrainingSetup:
 
 
 def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
-                device: str = "cpu", split: str = "val", max_images: int | None = None) -> dict:
+                device: str = "cpu", split: str = "val", max_images: int | None = None,
+                shared_shapes: bool = True) -> dict:
     """The ``eval`` report of ``model`` on ``split`` of ``data`` for ``tasks``.
 
     The predictor keeps the 100 best of conf >= 0.001 per image, as many as COCOeval
     counts; ``max_images`` scores only the split's first images by file name.
     """
     predictor = Predictor(model, device=device, imgsz=imgsz, conf=VAL_CONF, iou=VAL_IOU,
-                          max_det=VAL_MAX_DET)
+                          max_det=VAL_MAX_DET, shared_shapes=shared_shapes)
     return evaluate_model(predictor.predict, [model.specs[t] for t in tasks], data, split=split,
                           tasks=tasks, max_images=max_images)
 
 
 def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
     """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
-    with the heads of ``config.task_heads``; ``--resume`` keeps the run's own heads."""
+    with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
+    group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
     model, parent = _starting_model(config, wanted)
     if not config.resume:
         for task, variant in config.task_heads.items():
@@ -168,6 +170,8 @@ def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | Non
                 raise TeelabError(f"--task-heads names {task!r}, which is not trained "
                                   f"(tasks: {', '.join(wanted)})")
             set_head(model, task, variant)
+        for group in config.shared_geometry:
+            share_geometry(model, list(group))
     return model, parent
 
 
@@ -180,8 +184,8 @@ def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | No
         model, meta = load_checkpoint(last)
         return model, meta.get("parent")
     if config.weights is None:
-        return build_model([folder_specs[t] for t in wanted], scale=config.scale,
-                           head=config.head), None
+        return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
+                           shared_geometry=config.shared_geometry), None
     model, _ = load_checkpoint(config.weights)
     for name in wanted:
         if name not in model.specs:
