@@ -26,7 +26,9 @@ from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
 from common.errors import TeelabError
+from common.status import RunStatus
 from labeller import exporter, locks, queue, versions
+from labeller.opening import open_workspace
 from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
 
@@ -38,9 +40,9 @@ RUN_POLL_S = 2.0
 def run_status_line(run: retrain.RunInfo) -> str:
     """One line on a retrain run for the model panel."""
     progress = run.progress
-    if run.status == "failed":
+    if run.status == RunStatus.FAILED:
         return f"Run {run.id} failed: {run.error or 'no reason given'}"
-    if run.status == "finished":
+    if run.status == RunStatus.FINISHED:
         verdict = progress.get("reason") or ("promoted" if progress.get("promoted") else "")
         return f"Run {run.id} finished: {run.result_version or ''} {verdict}".strip()
     phase = progress.get("phase", run.status)
@@ -138,9 +140,12 @@ class Hub:
     def _preannotate(self, session: AnnotatorSession, version: str) -> None:
         panel = session.model_panel
         panel.bar.animated = True
-        panel.set_status(f"Pre-annotating the queue with {version} …", 100.0)
+
+        def progress(done: int, total: int) -> None:
+            panel.set_status(f"Pre-annotating the queue with {version}: {done} of {total} "
+                             "images …", 100.0 * done / total if total else 100.0)
         try:
-            report = preannotate_queue(self.ws, version)
+            report = preannotate_queue(self.ws, version, on_progress=progress)
         except TeelabError as exc:
             panel.set_status(f"Pre-annotation failed: {exc}", 0.0)
             return
@@ -183,14 +188,14 @@ class Hub:
     def run_changed(self, run: retrain.RunInfo) -> None:
         """A run appeared, finished or failed: tell every annotator, refresh the panels."""
         text = run_status_line(run)
-        color = {"finished": "green", "failed": "red"}.get(run.status, "blue")
+        color = {RunStatus.FINISHED: "green", RunStatus.FAILED: "red"}.get(run.status, "blue")
         summary = model_summary(self.ws)
         with self.lock:
             sessions = list(self.sessions.values())
         for session in sessions:
             session.model_panel.set_status(text, 100.0 * run.fraction)
             session.model_panel.show(summary)
-            if run.status in ("finished", "failed"):
+            if run.status in (RunStatus.FINISHED, RunStatus.FAILED):
                 session.notify(f"Retrain run {run.id} {run.status}", text, color)
 
     def export(self, session: AnnotatorSession, name: str, fmt: str, reviewed_only: bool) -> None:
@@ -206,7 +211,7 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
           stop: threading.Event | None = None) -> None:
     """Runs the UI until ``stop`` is set (or forever)."""
     check_bind(host, token)
-    ws = Workspace.open_or_create(workspace, db_url)
+    ws = open_workspace(workspace, db_url, create=True)
     hub = Hub(ws, token)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(titlebar_content=None, control_layout="fixed",

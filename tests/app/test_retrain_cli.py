@@ -7,25 +7,17 @@ import shutil
 import pytest
 
 from app import retrain
-from app.cli import main
 from common.errors import TeelabError
 from labeller import training_runs as runs
 from labeller.importer import import_source
+from labeller.retrain import settings as retrain_settings
 from labeller.versions import register_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import save_checkpoint
 from model.net.build import build_model
 from model.net.tasks import TaskSpec
+from tests.conftest import teelab_here
 from tests.store_datasets import make_dataset
-
-
-def teelab_here(capsys, *args):
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture
@@ -97,7 +89,7 @@ def test_the_launcher_needs_an_active_model_and_names_a_busy_run(ws):
     with pytest.raises(retrain.RetrainBusy, match=f"already going \\(run {holder.id}, running"):
         retrain.request_retrain(ws, "ann")
     assert retrain.schedule_tick(ws) is None
-    assert retrain.schedule_state(ws).reason == f"run {holder.id} is running"
+    assert retrain_settings.schedule_state(ws).reason == f"run {holder.id} is running"
 
 
 def test_models_promote_refuses_a_version_without_a_checkpoint_before_changing_anything(
@@ -118,7 +110,7 @@ def test_models_promote_refuses_a_version_without_a_checkpoint_before_changing_a
 
 
 def test_a_published_checkpoint_is_whole_under_its_final_name(ws):
-    from app.retrain_job import next_version_name, publish_checkpoint
+    from labeller.retrain.publish import next_version_name, publish_checkpoint
     from model.checkpoint import load_checkpoint
 
     _tiny_active_model(ws)
@@ -137,7 +129,7 @@ def test_the_server_thread_reports_each_run_status_change(ws):
     import queue
 
     _tiny_active_model(ws)
-    retrain.save_settings(ws, retrain.RetrainSettings(schedule=False))
+    retrain_settings.save_settings(ws, retrain_settings.RetrainSettings(schedule=False))
     seen: queue.Queue = queue.Queue()
     scheduler = retrain.RetrainScheduler(ws, period_s=0.05, on_change=seen.put).start()
     try:
