@@ -56,6 +56,10 @@ class TrainingSetup:
     sampler: DistributedSampler | None
     parent: str | None
     tasks: list[str]  # the tasks this run trains and validates
+    # Channels-last on a single CPU process: oneDNN's convolutions, forward and backward,
+    # were 6-9 % faster in that layout (CPU time of a 3-task step at 256 px batch 4 and
+    # 320 px batch 8). Weights are saved contiguous whatever the layout.
+    memory_format: torch.memory_format = torch.contiguous_format
 
     @classmethod
     def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
@@ -83,14 +87,17 @@ class TrainingSetup:
         batch = min(max(1, config.batch // rank.world_size), per_rank)
         loader = make_loader(train_set, batch_size=batch, shuffle=True, workers=config.workers,
                              seed=config.seed, sampler=sampler, drop_last=per_rank > batch)
-        model.to(device)
+        memory_format = (torch.channels_last if device.type == "cpu" and not rank.distributed
+                         else torch.contiguous_format)
+        model.to(device, memory_format=memory_format)
         trained: nn.Module = model
         if rank.distributed:
             trained = nn.parallel.DistributedDataParallel(
                 model, device_ids=[rank.local_rank] if device.type == "cuda" else None,
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
-        return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted))
+        return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
+                   memory_format)
 
     def use_training_folder(self, folder: Path) -> None:
         """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
@@ -120,7 +127,8 @@ class TrainingSetup:
             part.set_epoch(epoch)
 
     def to_device(self, batch: dict) -> dict:
-        moved = {"images": batch["images"].to(self.device, non_blocking=True), "meta": batch["meta"]}
+        images = batch["images"].to(self.device, non_blocking=True)
+        moved = {"images": images.contiguous(memory_format=self.memory_format), "meta": batch["meta"]}
         moved["tasks"] = {name: {k: v.to(self.device, non_blocking=True) for k, v in task.items()}
                           for name, task in batch["tasks"].items()}
         return moved

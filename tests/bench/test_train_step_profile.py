@@ -87,7 +87,7 @@ def test_where_a_training_step_goes(tmp_path, monkeypatch):
                 batches = iter(session.loader)
                 batch = next(batches)
         with timed("forward"):
-            outputs = session.model(batch["images"])
+            outputs = session.model(session.to_device(batch)["images"])
         with timed("loss"):
             total, _ = session.loss(outputs, batch)
         with timed("backward"):
