@@ -13,7 +13,8 @@ from app.argtypes import add_prediction_arguments, comma_list, image_size
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset folder")
     model = p.add_mutually_exclusive_group(required=True)
-    model.add_argument("--weights", type=Path, metavar="CKPT", help="checkpoint to run")
+    model.add_argument("--weights", type=Path, metavar="CKPT",
+                       help="checkpoint to run (NAME, or NAME.onnx from export-model)")
     model.add_argument("--predictions", type=Path, metavar="DIR",
                        help="score a predictions folder without running a model")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="val")

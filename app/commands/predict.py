@@ -28,7 +28,7 @@ IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", type=Path, metavar="SRC", help="folder of images (or a dataset folder)")
     p.add_argument("--weights", type=Path, required=True, metavar="CKPT",
-                   help="checkpoint: NAME.safetensors beside NAME.json")
+                   help="checkpoint: NAME.safetensors beside NAME.json, or NAME.onnx from export-model")
     p.add_argument("--out", type=Path, required=True,
                    help="predictions folder to write (with --grasp: a JSON-lines file)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
