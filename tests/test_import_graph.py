@@ -33,12 +33,6 @@ MODEL_ROOMS = ("model.net", "model.data", "model", "model.eval", "model.train")
 # named exactly, with the branch that removes it; an edge that no longer exists fails the
 # test, so this list only shrinks.
 ALLOWED_CYCLE_EDGES: dict[tuple[str, str], str] = {
-    # issue-17b (issue 17 point 1): the retrain job calls back into the train command's
-    # config_from_args; one typed config read by both removes it.
-    ("app.retrain_job", "app.commands.train"): "issue-17b",
-    # issue-17b (issue 17 point 3): Workspace refreshes summaries while it opens, and the
-    # summary needs the half-built Workspace; open_workspace() one layer up removes it.
-    ("labeller.workspace", "labeller.summary"): "issue-17b",
     # issue-20 (issue 17 point 4): DrawMode and QueueWalker reach back into the session
     # (type-only imports); plain state objects remove them.
     ("app.ui.drawing", "app.ui.session"): "issue-20",

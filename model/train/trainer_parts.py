@@ -24,7 +24,7 @@ from model.net.build import build_model
 from model.net.multitask import MultiTaskModel
 from model.predictor import Predictor
 from model.train.distributed import Rank
-from model.train.loss import MultiTaskLoss
+from model.train.multitask_loss import MultiTaskLoss
 
 # Augmentation strengths by name. "light" keeps the colours and the flip and moves shapes
 # only a little: for tiny datasets and short runs that must fit their own images.

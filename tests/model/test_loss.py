@@ -7,7 +7,7 @@ import torch
 
 from model.net.anchors import make_anchors
 from model.net.tasks import TaskSpec
-from model.train.loss import MultiTaskLoss
+from model.train.multitask_loss import MultiTaskLoss
 
 IMGSZ = 64
 SHAPES = [(8, 8), (4, 4), (2, 2)]

@@ -18,7 +18,7 @@ from model.net.box_ops import pairwise_iou
 from model.net.build import build_model
 from model.net.tasks import TaskSpec
 from model.predictor import Predictor
-from model.train.loss import MultiTaskLoss
+from model.train.multitask_loss import MultiTaskLoss
 from tests.conftest import REPO
 
 IMGSZ = 96

@@ -18,7 +18,7 @@ from model.checkpoint import load_checkpoint, save_checkpoint
 from model.compose import set_head, share_geometry
 from model.net.build import build_model
 from model.net.tasks import TaskSpec
-from model.train.loss import MultiTaskLoss
+from model.train.multitask_loss import MultiTaskLoss
 from model.train.shared_geometry_loss import SharedGeometryLoss, collect_garments
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "fold-2", "fold-4", "fold-s", "stack", "table"))
