@@ -181,6 +181,10 @@ class Shape(Base):
     score: Mapped[float | None] = mapped_column(Float)
     # The polygon as the model proposed it, kept once a person edits the geometry.
     model_polygon: Mapped[list[Any] | None] = mapped_column(JSON)
+    # A keypoints task's points, COCO's flat [x1, y1, v1, ...] (the polygon is then empty),
+    # and the model's points once a person moved one.
+    keypoints: Mapped[list[Any] | None] = mapped_column(JSON)
+    model_keypoints: Mapped[list[Any] | None] = mapped_column(JSON)
     created_by: Mapped[str | None] = mapped_column(String(NAME))
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]

@@ -18,7 +18,7 @@ from labeller.shapes import utcnow
 
 SHAPE_FIELDS = ("task_id", "parent_id", "polygon", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
                 "area", "layer_order", "source", "status", "model_version_id", "score",
-                "model_polygon", "created_by")
+                "model_polygon", "created_by", "keypoints", "model_keypoints")
 LABEL_FIELDS = ("id", "task_id", "class_id", "source", "status", "model_version_id", "score",
                 "proposed_class_id", "polygon", "updated_by", "extra")
 # How far back undo and redo look in one user's history.
@@ -73,7 +73,7 @@ def restore(session: Session, image: Image, state: dict) -> None:
                           created_at=datetime.fromisoformat(data["created_at"]))
             session.add(shape)
         for name in SHAPE_FIELDS:
-            setattr(shape, name, data[name])
+            setattr(shape, name, data.get(name))  # rows written before keypoints lack them
         shape.updated_at = utcnow()
         session.flush()
         session.execute(delete(Label).where(Label.shape_id == shape_id)

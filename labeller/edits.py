@@ -17,7 +17,7 @@ from db.models import AuditEntry, Image, ImageTask, Label, Shape
 from labeller import audit, geometry
 from labeller.locks import StaleEditError, claim
 from labeller.records import HUMAN_STATUSES, load_shapes
-from labeller.shapes import new_label, new_shape, set_polygon, utcnow
+from labeller.shapes import new_label, new_shape, set_keypoints, set_polygon, utcnow
 from labeller.summary import refresh_image
 from labeller.workspace import Workspace
 from model.errors import TeelabError
@@ -194,6 +194,33 @@ def replace_polygon(ws: Workspace, user: str, image_id: int, version: int, shape
     return _run(ws, user, image_id, version, "replace_polygon", change)
 
 
+def move_keypoints(ws: Workspace, user: str, image_id: int, version: int, shape_id: int,
+                   points) -> EditResult:
+    """Moves a keypoints shape's points (a grasp) to ``points``, ``[[x, y], ...]`` in image
+    pixels, as many as it has; the model's points are kept as ``model_keypoints``. As with
+    a redrawn polygon, the label stays as it was: accept it to say the grasp is right."""
+    def change(edit: _Edit) -> None:
+        shape = edit.shape(shape_id)
+        if shape.keypoints is None:
+            raise TeelabError(f"shape {shape_id} has no points to move")
+        old = shape.keypoints
+        try:
+            moved = [(float(x), float(y)) for x, y in points]
+        except (TypeError, ValueError):
+            raise TeelabError("points are [[x, y], ...] numbers") from None
+        if len(moved) * 3 != len(old):
+            raise TeelabError(f"shape {shape_id} has {len(old) // 3} points, not {len(moved)}")
+        image = edit.image
+        if not all(0 <= x <= image.width and 0 <= y <= image.height for x, y in moved):
+            raise TeelabError(f"a point lies outside the {image.width} x {image.height} image")
+        if shape.source == "model" and shape.model_keypoints is None:
+            shape.model_keypoints = old
+        set_keypoints(shape, [v for (x, y), vis in zip(moved, old[2::3], strict=True)
+                              for v in (round(x, 2), round(y, 2), vis)])
+        shape.status = "edited"  # its action label stays open until someone accepts it
+    return _run(ws, user, image_id, version, "move_keypoints", change)
+
+
 def add_shape(ws: Workspace, user: str, image_id: int, version: int, task: str, polygon,
               labels: dict[str, str], parent_id: int | None = None,
               action: str = "add_shape") -> EditResult:
@@ -271,7 +298,7 @@ def mark_reviewed(ws: Workspace, user: str, image_id: int, version: int,
     """"Done": the image is reviewed and ``tasks`` (default all) count as labelled on it.
     Proposals still open for those tasks are accepted, because a person looked at them
     and kept them; otherwise a labelled task would miss them and teach false negatives."""
-    names = list(tasks) if tasks is not None else ws.schema.names
+    names = list(tasks) if tasks is not None else [*ws.schema.names, ws.grasp_task.name]
 
     def change(edit: _Edit) -> None:
         task_ids = {edit.ws.catalog.task_ids[name] for name in names}

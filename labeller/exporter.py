@@ -25,6 +25,7 @@ from tqdm import tqdm
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
 from labeller.coco_reader import task_order
+from labeller.grasp_export import grasp_annotations, grasp_document_categories
 from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
 from labeller.shapes import utcnow
 from labeller.workspace import Workspace
@@ -229,6 +230,12 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
     for (image, shapes, labelled, extras), name in bar:
         open_tasks: set[str] = set()
         anns = _annotations(ws, image, shapes, reviewed_only, report, open_tasks)
+        if fmt == "coco":  # grasp points are COCO keypoints; YOLO-seg has no file for them
+            garment = ws.schema.garment_task
+            written = {a["id"]: a for a in anns.get(garment.name, [])} if garment else {}
+            grasps = grasp_annotations(ws, shapes, written, reviewed_only, report, open_tasks)
+            if grasps:
+                anns[ws.grasp_task.name] = grasps
         if reviewed_only:
             labelled = {task: flag and task not in open_tasks for task, flag in labelled.items()}
         for task, items in anns.items():
@@ -238,7 +245,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
                     proposals[ann["model_version"]][task].append(ann["id"])
         if fmt == "coco":
             _copy(ws.media_path(image), out / dsf.IMAGES_DIR / name, link_media)
-            for spec in ws.schema.tasks:
+            for spec in (*ws.schema.tasks, ws.grasp_task):
                 entry = {"id": image.id, "file_name": name, "width": image.width,
                          "height": image.height}
                 if image.split:
@@ -254,11 +261,17 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
                               link_media)
         report.images += 1
     if fmt == "coco":
-        for spec in ws.schema.tasks:
-            dsf.write_json_atomic(dsf.task_file(out, spec.name), dsf.coco_document(
+        # grasp.json only where the store holds grasps to write: it is derived, not a task.
+        grasps = (ws.grasp_task,) if coco_anns[ws.grasp_task.name] else ()
+        for spec in (*ws.schema.tasks, *grasps):
+            doc = dsf.coco_document(
                 coco_images[spec.name], coco_anns[spec.name], spec.classes,
                 info={"description": f"teelab export, task {spec.name}",
-                      "date_created": utcnow().isoformat(timespec="seconds")}))
+                      "date_created": utcnow().isoformat(timespec="seconds")})
+            if spec is ws.grasp_task:
+                doc["categories"] = grasp_document_categories(ws)
+                doc["info"]["kind"] = spec.type
+            dsf.write_json_atomic(dsf.task_file(out, spec.name), doc)
     else:
         for task, splits in yolo_splits.items():
             spec = ws.schema.task(task)

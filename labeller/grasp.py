@@ -93,6 +93,17 @@ class Garment:
 
 
 @dataclass
+class MaskInstance:
+    """An instance as :func:`garments_from_predictions` reads it, where it comes from a
+    file or the store rather than the Predictor: class, score, box (x1, y1, x2, y2), mask."""
+
+    class_name: str
+    score: float
+    box: tuple[float, float, float, float]
+    mask: np.ndarray
+
+
+@dataclass
 class Proposal:
     action: str
     points: list[tuple[float, float]]
@@ -158,6 +169,15 @@ def load_profile(path: Path | None = None, workspace: Path | None = None) -> Gra
     except json.JSONDecodeError as exc:
         raise TeelabError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
     return parse_profile(data, str(path))
+
+
+def grasp_categories(profile: GraspProfile, names: list[str] | tuple[str, ...] | None = None) -> list[dict]:
+    """COCO keypoint categories, ids 1..n: the profile's actions, or ``names`` in that order
+    (a store's grasp classes); an action the profile no longer names keeps one point."""
+    points = {a.name: a.points for a in profile.actions}
+    return [{"id": i + 1, "name": name, "supercategory": "grasp",
+             "keypoints": [f"p{k + 1}" for k in range(points.get(name, 1))], "skeleton": []}
+            for i, name in enumerate(profile.names if names is None else names)]
 
 
 def as_garment(item: Garment | dict) -> Garment:

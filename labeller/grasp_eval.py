@@ -18,29 +18,25 @@ every annotation), so ``eval --weights`` and ``eval --predictions`` score the sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from itertools import permutations
 from pathlib import Path
 
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from labeller.grasp import GraspProfile, Proposal, garments_from_predictions, load_profile, propose
+from labeller.grasp import (
+    GraspProfile,
+    MaskInstance,
+    Proposal,
+    garments_from_predictions,
+    load_profile,
+    propose,
+)
 from model import dataset_folder as df
 from model.errors import TeelabError
 
 PCK_SHARE = 0.05
 MODES = {"with_fallback": True, "parts_only": False}
-
-
-@dataclass
-class _Shape:
-    """A predictions-file annotation as the grasp rules read an instance."""
-
-    class_name: str
-    score: float
-    box: tuple[float, float, float, float]
-    mask: np.ndarray
 
 
 def _mask(segmentation, height: int, width: int) -> np.ndarray:
@@ -63,7 +59,7 @@ def _by_image(doc: dict) -> tuple[dict[str, dict], dict[int, list[dict]]]:
     return images, anns
 
 
-def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[_Shape]:
+def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[MaskInstance]:
     names = {c["id"]: c["name"] for c in doc.get("categories", [])}
     h, w = int(image["height"]), int(image["width"])
     out = []
@@ -71,7 +67,7 @@ def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[_Sha
         if not ann.get("segmentation"):
             continue
         x, y, bw, bh = ann["bbox"]
-        out.append(_Shape(names.get(ann["category_id"], "?"), float(ann.get("score", 1.0)),
+        out.append(MaskInstance(names.get(ann["category_id"], "?"), float(ann.get("score", 1.0)),
                           (x, y, x + bw, y + bh), _mask(ann["segmentation"], h, w)))
     return out
 

@@ -25,7 +25,7 @@ from sqlalchemy import or_, select, update
 from tqdm import tqdm
 
 from db.models import Image, ModelVersion
-from labeller import audit, geometry
+from labeller import audit, geometry, grasp_store
 from labeller.coco_reader import read_task_files, shapes_for_image, task_order
 from labeller.consistency import TABLE
 from labeller.locks import free_for
@@ -196,6 +196,7 @@ def _replace(ws: Workspace, session, image: Image, version_id: int,
             regions[shape.id] = (item.rings, item.mask)
             new_by_task.setdefault(spec.name, []).append(shape)
             report.proposals[spec.name] += 1
+    grasp_store.add_grasps(ws, image, version_id, proposals, kept, new_by_task, regions, report)
 
 
 def _parent(ws, spec: TaskDef, item: Proposal, kept, new_by_task, regions):

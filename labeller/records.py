@@ -45,6 +45,9 @@ class ShapeRecord:
     area: float
     bbox: tuple[float, float, float, float]
     labels: dict[str, LabelRecord] = field(default_factory=dict)
+    # A keypoints task's points (COCO's flat [x, y, v, ...]); None for polygon shapes.
+    keypoints: list | None = None
+    model_keypoints: list | None = None
 
     @property
     def rejected(self) -> bool:
@@ -114,7 +117,8 @@ def shape_records(shapes: list[Shape], catalog: Catalog,
             status=shape.status, score=shape.score,
             model_version=versions.get(shape.model_version_id),
             model_polygon=shape.model_polygon, area=shape.area,
-            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels))
+            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels,
+            keypoints=shape.keypoints, model_keypoints=shape.model_keypoints))
     return records
 
 

@@ -19,6 +19,9 @@ from model.tasks import TaskSpec
 PROFILES = Path(__file__).resolve().parents[1] / "static" / "schema"
 WORKSPACE_SCHEMA = "schema.json"
 PARTS_CONVENTIONS = ("visual", "actual")
+# The kind of a store task whose shapes are points, not polygons (grasp points). Such a
+# task is derived from the model's instances: it is not in the schema and never trained.
+KEYPOINTS = "keypoints"
 
 
 @dataclass(frozen=True)

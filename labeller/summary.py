@@ -38,6 +38,8 @@ def disagreements(shapes: Sequence[ShapeRecord], model_ran: bool) -> int:
         if shape.model_polygon is not None and not shape.rejected:
             if geometry.iou(shape.model_polygon, shape.polygon) < EDITED_IOU_MIN:
                 count += 1
+        if shape.model_keypoints is not None and not shape.rejected:
+            count += 1  # a person moved a grasp point
         for label in shape.labels.values():
             if label.source == "model" and label.status == "rejected" and not shape.rejected:
                 count += 1
@@ -53,7 +55,9 @@ def refresh_image(session: Session, ws: Workspace, image: Image,
         shapes = shape_records(load_shapes(session, image.id), ws.catalog,
                                model_version_names(session))
     schema = ws.schema
-    live = [s for s in shapes if not s.rejected]
+    # Grasp points (keypoints shapes) are derived from the garments: they count as
+    # disagreements where a person changed them, but not as shapes or as uncertainty.
+    live = [s for s in shapes if not s.rejected and s.keypoints is None]
     proposed = [label for s in live for label in s.labels.values()
                 if label.status == "proposed" and label.source == "model"]
     layer = schema.layer_task.name if schema.layer_task else None

@@ -11,7 +11,7 @@ import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from sqlalchemy import select
@@ -22,7 +22,9 @@ from sqlalchemy.orm import Session
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
 from db.models import Image, Task, TaskClass
-from labeller.schema import Schema, load_schema
+from labeller import grasp
+from labeller.schema import KEYPOINTS, Schema, TaskDef, load_schema
+from model.dataset_folder import GRASP_TASK
 from model.errors import TeelabError
 
 DB_FILE = "teelab.db"
@@ -61,6 +63,14 @@ class Workspace:
         self.engine = make_engine(db_url)
         self.sessions = make_sessionmaker(self.engine)
         self.schema: Schema = load_schema(self.path)
+        if GRASP_TASK in self.schema.names:
+            raise TeelabError(f"task name {GRASP_TASK!r} is kept for grasp points; rename that task")
+        self.grasp_profile = grasp.load_profile(workspace=self.path)
+        garment = self.schema.garment_task
+        # Grasp points are a store task of kind keypoints, one class per robot action of
+        # the grasp profile; they are derived from the model's instances, never trained.
+        self.grasp_task = TaskDef(name=GRASP_TASK, type=KEYPOINTS, classes=tuple(self.grasp_profile.names),
+                                  parent=garment.name if garment else None)
         upgrade(self.engine)
         self.catalog = self._sync_schema()
         self._refresh_old_summaries()
@@ -146,8 +156,14 @@ class Workspace:
     def _sync_schema(self) -> Catalog:
         with self.write() as session:
             tasks = {t.name: t for t in session.scalars(select(Task))}
-            for position, spec in enumerate(self.schema.tasks):
+            for position, spec in enumerate([*self.schema.tasks, self.grasp_task]):
                 task = tasks.get(spec.name)
+                if spec is self.grasp_task and task is not None:
+                    # A workspace's own grasp profile may name other actions: they come
+                    # after the stored ones, which stay (their grasps are in the store).
+                    stored = [c.name for c in task.classes]
+                    spec = self.grasp_task = replace(spec, classes=tuple(stored) + tuple(
+                        name for name in spec.classes if name not in stored))
                 if task is None:
                     task = Task(name=spec.name, type=spec.type, shapes=spec.shapes,
                                 parent_task=spec.parent, excludes=list(spec.excludes),

@@ -16,17 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from labeller.grasp import Garment, GraspProfile, Part, load_profile, propose
+from labeller.grasp import Garment, GraspProfile, Part, grasp_categories, load_profile, propose
 from labeller.synthetic.labels import MAP_CLASS
 from labeller.synthetic.polygons import smooth_mask
 from model.dataset_folder import GRASP_TASK, coco_document, task_file, write_json_atomic
-
-
-def grasp_categories(profile: GraspProfile) -> list[dict]:
-    """COCO keypoint categories, ids 1..n in the profile's action order."""
-    return [{"id": i + 1, "name": a.name, "supercategory": "grasp",
-             "keypoints": [f"p{k + 1}" for k in range(a.points)], "skeleton": []}
-            for i, a in enumerate(profile.actions)]
 
 
 class GraspTruth:
