@@ -25,6 +25,7 @@ import numpy as np
 
 from labeller import grasp_geometry as geo
 from model.errors import TeelabError
+from model.instance_match import match_instances
 
 PROFILE_FILE = Path(__file__).resolve().parents[1] / "static" / "schema" / "grasp-tshirt.json"
 WORKSPACE_PROFILE = "grasp-profile.json"
@@ -335,8 +336,6 @@ def garments_from_predictions(per_task: dict, min_score: float = 0.25, min_part:
     ``min_score``, and the parts scored at least ``min_part`` lying mostly inside it (the
     rules judge a part's score themselves). A garment whose mask lies mostly inside a
     better-scored one is the same cloth under another class and is dropped."""
-    from model.predictor import match_instances
-
     def sure(task: str) -> list:
         floor = min_part if task == "parts" else min_score
         return sorted((i for i in per_task.get(task, []) if i.score >= floor), key=lambda i: -i.score)

@@ -10,7 +10,6 @@ import torch
 from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
-from model.box_ops import pairwise_iou
 from model.errors import TeelabError
 from model.fuse import inference_input, inference_model
 from model.letterbox import boxes_to_original, letterbox, points_to_original
@@ -78,27 +77,6 @@ def _as_bgr(image: np.ndarray, index: int) -> np.ndarray:
     if image.shape[2] != 3 or min(image.shape[:2]) < 1:
         raise TeelabError(f"image {index}: expected (h, w, 3), got shape {image.shape}")
     return image
-
-
-def match_instances(instances: list[Instance], targets: list[Instance],
-                    min_iou: float = 0.5) -> list[int | None]:
-    """For each of ``instances`` (e.g. ``layer``), the index of the ``targets`` instance
-    (e.g. ``state``) that shows the same shape, or None.
-
-    One to one, greedily from the highest box IoU down; pairs under ``min_iou`` stay apart.
-    """
-    matches: list[int | None] = [None] * len(instances)
-    if not instances or not targets:
-        return matches
-    iou = pairwise_iou(torch.tensor([i.box for i in instances]), torch.tensor([t.box for t in targets]))
-    while True:
-        best = int(iou.argmax())
-        row, col = divmod(best, iou.shape[1])
-        if iou[row, col] < min_iou:
-            return matches
-        matches[row] = col
-        iou[row, :] = -1.0
-        iou[:, col] = -1.0
 
 
 class Predictor:

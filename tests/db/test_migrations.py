@@ -68,7 +68,8 @@ def test_an_older_workspace_is_upgraded_when_opened(tmp_path, db_url):  # noqa: 
                                     "FROM images WHERE id = :i"), {"i": image}).one()
             classes = conn.execute(text("SELECT count(*) FROM classes")).scalar()
     assert tuple(row) == (1, 1, 0.7, SUMMARY_VERSION)
-    assert classes == 7 + 2 + 4  # the schema's other classes and tasks were added
+    # The schema's other classes and tasks were added, and the grasp profile's 3 actions.
+    assert classes == 7 + 2 + 4 + 3
 
 
 def test_sqlite_store_runs_in_wal_mode_with_foreign_keys(tmp_path):

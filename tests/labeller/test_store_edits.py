@@ -181,7 +181,7 @@ def test_mark_reviewed_marks_every_task_labelled_and_undo_takes_it_back(workspac
     edits.mark_reviewed(workspace, "ann", image_id, added.version)
     rec = load_image(workspace, image_id)
     assert rec.status == "reviewed"
-    assert rec.labelled == {"state": True, "layer": True, "parts": True}
+    assert rec.labelled == {"state": True, "layer": True, "parts": True, "grasp": True}
     edits.undo(workspace, "ann")
     rec = load_image(workspace, image_id)
     assert rec.status == "unreviewed" and rec.labelled == {}

@@ -59,14 +59,20 @@ def test_predictions_become_proposals_with_layers_and_parts_linked(unlabelled, t
     report = import_predictions(ws, predictions_folder(src, tmp_path / "p1", 0.8), "v1")
     assert report.stored == N and not report.refused and not report.dropped
     truth = {t: json.loads(dsf.task_file(src, t).read_text()) for t in ("state", "layer", "parts")}
-    assert dict(report.proposals) == {t: len(d["annotations"]) for t, d in truth.items()}
+    assert dict(report.proposals) == {**{t: len(d["annotations"]) for t, d in truth.items()},
+                                      "grasp": report.proposals["grasp"]}
+    assert report.proposals["grasp"] > 0  # tests/labeller/test_store_grasp.py checks them
     for image_id in ids:
         rec = load_image(ws, image_id)
         assert rec.model_version == "v1" and rec.status == "unreviewed"
         garments = {s.id: s for s in rec.shapes if s.task == "state"}
         for shape in rec.shapes:
             assert (shape.source, shape.status, shape.model_version) == ("model", "proposed", "v1")
-            assert all(lb.status == "proposed" and lb.score == 0.8 for lb in shape.labels.values())
+            # A grasp's score is the product of the scores it was built from: the garment's,
+            # its layer's and any part's, each 0.8 here.
+            scores = [0.8 ** k for k in (2, 3, 4)] if shape.task == "grasp" else [0.8]
+            assert all(lb.status == "proposed" and any(lb.score == pytest.approx(s) for s in scores)
+                       for lb in shape.labels.values()), shape
             if shape.task == "parts":
                 garment = garments[shape.parent_id]
                 assert geometry.inside_fraction(shape.polygon, garment.polygon) > 0.9

@@ -121,7 +121,7 @@ def _instance(box, score=0.9):
 
 
 def test_match_instances_is_one_to_one_by_iou():
-    from model.predictor import match_instances
+    from model.instance_match import match_instances
 
     state = [_instance([0, 0, 10, 10]), _instance([20, 0, 30, 10]), _instance([0, 20, 10, 30])]
     # Layers 1 and 2 both overlap state 0 (IoU 0.9 and 1.0): the better one gets it and
