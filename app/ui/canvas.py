@@ -91,7 +91,7 @@ async def _ignore_drag(_event: viser.SceneNodeDragEvent) -> None:
     return None
 
 
-def _slots(count: int, least: int = 64) -> int:
+def slot_count(count: int, least: int = 64) -> int:
     """Room for ``count`` items: a power of two, at least ``least``."""
     return max(least, 1 << max(count - 1, 0).bit_length())
 
@@ -239,7 +239,7 @@ class Canvas:
         return np.stack([world, np.roll(world, -1, axis=0)], axis=1)
 
     def _fill_outline(self, segments: np.ndarray) -> None:
-        slots = _slots(len(segments))
+        slots = slot_count(len(segments))
         points = np.repeat(segments[:1], slots, axis=0)
         points[: len(segments)] = segments
         if self._outline is None or len(self._outline.points) != slots:
@@ -253,7 +253,7 @@ class Canvas:
             self._outline.visible = True
 
     def _fill_vertices(self, ring: np.ndarray, active: int | None) -> None:
-        count, slots = len(ring), _slots(len(ring))
+        count, slots = len(ring), slot_count(len(ring))
         positions = np.repeat(self.frame.to_world(ring[:1], Z_VERTEX), slots, axis=0)
         positions[:count] = self.frame.to_world(ring, Z_VERTEX)
         scales = np.zeros(slots, np.float32)

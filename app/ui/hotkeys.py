@@ -50,6 +50,10 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey("cycle_task", "T", "Cycle the task in view (state, layer, parts, all)"),
     Hotkey("bring_to_top", "pageup", "Bring the selected garment to the top of the pile"),
     Hotkey("send_down", "pagedown", "Send the selected garment one down"),
+    Hotkey("next_grasp", "J", "Select the next grasp marker"),
+    Hotkey("accept_grasp", "G", "Accept the selected grasp marker"),
+    Hotkey("reject_grasp", "G", "Reject the selected grasp marker", "shift"),
+    Hotkey("toggle_grasps", "M", "Show or hide the grasp markers"),
     Hotkey("toggle_overlay", "O", "Show or hide the overlay"),
     Hotkey("fit_view", "F", "Fit the image in the view"),
     Hotkey("show_help", "H", "This help"),
@@ -87,7 +91,8 @@ def help_markdown() -> str:
         seen.add((hotkey.action, hotkey.label))
         rows.append(f"| {hotkey.shown} | {hotkey.label} |")
     mouse = ("Click: select the top-most shape. Drag a red vertex: move it. Shift+click near "
-             "an edge: add a vertex there. Right-drag: pan. Wheel: zoom. "
+             "an edge: add a vertex there. Click a grasp marker (a diamond with its action's "
+             "name) to select it; drag it to move its point. Right-drag: pan. Wheel: zoom. "
              "Ctrl+K: every command.")
     return "| key | does |\n|---|---|\n" + "\n".join(rows) + f"\n\n{mouse}"
 

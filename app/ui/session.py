@@ -24,6 +24,7 @@ from app.ui.canvas import Canvas
 from app.ui.drawing import DrawMode, flat_ring, nearest_on_edges
 from app.ui.export_panel import ExportPanel
 from app.ui.flush import send_apart
+from app.ui.grasp_markers import GraspMarkers
 from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
 from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
@@ -72,6 +73,7 @@ class AnnotatorSession:
         self.model_panel.show(self.hub.model_summary())
         self.export_panel = ExportPanel(gui, self.act)
         self.canvas = Canvas(self.client, self._clicked, self._vertex_moved)
+        self.grasps = GraspMarkers(self.client, self.canvas, self.ws.grasp_task.classes, self.act)
         self.commands = register_hotkeys(gui, self._hotkey)
         self.act("first_image")
 
@@ -152,6 +154,7 @@ class AnnotatorSession:
                 self.canvas.show_image(view)
             self.canvas.set_overlay(overlay)
             self._show_selection()
+            self.grasps.show(view)
 
     def _show_selection(self) -> None:
         shape = self.selected_shape
@@ -328,6 +331,10 @@ class AnnotatorSession:
             self.vertex = vertex
             self._show_selection()
             return
+        grasp = self.grasps.marker_near(x, y)
+        if grasp is not None:  # markers lie above the cloth: a click there means the marker
+            self.grasps.select(grasp)
+            return
         hit = pick(self._id_map, self._pickable, self.canvas.display, x, y)
         self.selected = hit.shape_id if hit is not None else None
         self.vertex = None
@@ -395,6 +402,35 @@ class AnnotatorSession:
         if self.draw.active:
             self.selected = self.draw.finish()
             self._reload()
+
+    # -- grasp points (app/ui/grasp_markers.py) -------------------------------------------
+    def _need_grasp(self) -> int:
+        grasp = self.grasps.selected_grasp
+        if grasp is None:
+            raise TeelabError("select a grasp marker first (click it, or press J)")
+        return grasp.shape_id
+
+    def accept_grasp(self) -> None:
+        self._edit(edits.accept, self._need_grasp())
+
+    def reject_grasp(self) -> None:
+        self._edit(edits.reject, self._need_grasp())
+
+    def move_grasp(self, shape_id: int, index: int, x: float, y: float) -> None:
+        view = self._need_view()
+        grasp = view.grasp(shape_id)
+        if grasp is None or not 0 <= index < len(grasp.points):
+            return
+        points = grasp.points.copy()
+        points[index] = (np.clip(x, 0, view.width), np.clip(y, 0, view.height))
+        self.grasps.selected = shape_id
+        self._edit(edits.move_keypoints, shape_id, points.tolist())
+
+    def next_grasp(self) -> None:
+        self.grasps.select_next()
+
+    def toggle_grasps(self) -> None:
+        self.grasps.toggle()
 
     # -- view ----------------------------------------------------------------------------
     def cycle_task(self) -> None:

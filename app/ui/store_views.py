@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from app.ui.imaging import Display, display_copy
-from app.ui.views import FindingView, ImageView, LabelView, ShapeView
+from app.ui.views import FindingView, GraspView, ImageView, LabelView, ShapeView
 from labeller import consistency, records
 from labeller.media import read_bgr
 from labeller.workspace import Workspace
@@ -99,9 +99,24 @@ def pile_top_first(shapes: Sequence[records.ShapeRecord], layer_task: str | None
     return [s.id for s in sorted(shapes, key=key)]
 
 
+def grasp_views(shapes: Sequence[records.ShapeRecord], task: str) -> list[GraspView]:
+    """The live grasp proposals (keypoints shapes of ``task``) among ``shapes``."""
+    views = []
+    for shape in shapes:
+        label = shape.labels.get(task)
+        if shape.keypoints is None or shape.rejected or label is None or label.status == "rejected":
+            continue
+        views.append(GraspView(shape_id=shape.id, action=label.class_name,
+                               points=np.asarray(shape.keypoints, np.float64).reshape(-1, 3)[:, :2],
+                               garment_id=shape.parent_id, score=label.score, status=label.status,
+                               moved=shape.model_keypoints is not None,
+                               rule=str(label.extra.get("rule", ""))))
+    return views
+
+
 def image_view(ws: Workspace, layout: TaskLayout, pixels: PixelCache, image_id: int) -> ImageView:
     record = records.load_image(ws, image_id)
-    live = [s for s in record.shapes if not s.rejected]
+    live = [s for s in record.shapes if not s.rejected and s.keypoints is None]
     garments = [s for s in live if s.task == layout.garment_task]
     rank = {shape_id: i for i, shape_id in enumerate(pile_top_first(garments, layout.layer_task))}
     shapes = [ShapeView(shape_id=s.id, task=s.task, rings=_rings(s.polygon),
@@ -114,4 +129,5 @@ def image_view(ws: Workspace, layout: TaskLayout, pixels: PixelCache, image_id: 
     return ImageView(image_id=record.id, version=record.version, file_name=record.file_name,
                      width=record.width, height=record.height, split=record.split or "none",
                      status=record.status, pixels=pixels.rgb(record.media_name),
-                     shapes=shapes, findings=findings)
+                     shapes=shapes, findings=findings,
+                     grasps=grasp_views(record.shapes, ws.grasp_task.name))

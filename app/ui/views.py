@@ -53,6 +53,25 @@ class ShapeView:
 
 
 @dataclass(frozen=True)
+class GraspView:
+    """A grasp proposal (a keypoints shape): where a robot action takes hold of a garment.
+    ``points`` (K, 2) float, x/y pixels; ``rule`` is what made it."""
+
+    shape_id: int
+    action: str
+    points: np.ndarray
+    garment_id: int | None
+    score: float | None
+    status: str  # the action label's: proposed, accepted, edited or rejected
+    moved: bool  # a person moved a point
+    rule: str = ""
+
+    @property
+    def is_proposal(self) -> bool:
+        return self.status == PROPOSED
+
+
+@dataclass(frozen=True)
 class FindingView:
     """A consistency finding: what is wrong, and which shapes it is about."""
 
@@ -77,6 +96,10 @@ class ImageView:
     pixels: np.ndarray
     shapes: list[ShapeView] = field(default_factory=list)
     findings: list[FindingView] = field(default_factory=list)
+    grasps: list[GraspView] = field(default_factory=list)
+
+    def grasp(self, shape_id: int | None) -> GraspView | None:
+        return next((g for g in self.grasps if g.shape_id == shape_id), None)
 
     def shape(self, shape_id: int | None) -> ShapeView | None:
         return next((s for s in self.shapes if s.shape_id == shape_id), None)
