@@ -41,6 +41,8 @@ class Rule:
     part: str
     take: str
     fallback: str
+    # axis-top: the share of the mask's length it steps in from the shoulder end.
+    step: float = geo.AXIS_TOP_STEP
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,9 @@ class GraspProfile:
     min_part_score: float
     actions: tuple[Action, ...]
     min_garment_score: float = 0.25  # model instances under this are not garments to grasp
+    # A garment whose layer is scored under this is not sure enough to be taken as lying
+    # on top (the layer head says "top" for many covered garments, at low scores).
+    min_layer_score: float = 0.0
 
     def action(self, name: str) -> Action:
         for action in self.actions:
@@ -120,9 +125,13 @@ class Proposal:
 
 def _rule(data: dict, where: str) -> Rule:
     try:
-        rule = Rule(tuple(data["states"]), str(data["part"]), str(data["take"]), str(data["fallback"]))
-    except (KeyError, TypeError) as exc:
-        raise TeelabError(f"{where}: a rule needs states, part, take and fallback ({exc})") from None
+        rule = Rule(tuple(data["states"]), str(data["part"]), str(data["take"]), str(data["fallback"]),
+                    float(data.get("step", geo.AXIS_TOP_STEP)))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TeelabError(f"{where}: a rule needs states, part, take and fallback, and a step is a "
+                          f"number ({exc})") from None
+    if not 0.0 <= rule.step < 0.5:
+        raise TeelabError(f"{where}: step {rule.step:g} is not a share of the garment's length in 0..0.5")
     if rule.take not in TAKES:
         raise TeelabError(f"{where}: take {rule.take!r} is not one of {', '.join(TAKES)}")
     if rule.fallback not in FALLBACKS:
@@ -150,12 +159,12 @@ def parse_profile(data: dict, where: str) -> GraspProfile:
         if any(TAKES[r.take] != points for r in rules):
             raise TeelabError(f"{at}: every rule must give {points} point(s)")
         actions.append(Action(entry["name"], points, tuple(entry.get("layers", ["top"])), rules))
+    keys = (("margin", 0.03), ("min_part_score", 0.25), ("min_garment_score", 0.25), ("min_layer_score", 0.0))
     try:
-        numbers = [float(data.get(key, default)) for key, default in
-                   (("margin", 0.03), ("min_part_score", 0.25), ("min_garment_score", 0.25))]
+        numbers = [float(data.get(key, default)) for key, default in keys]
     except (TypeError, ValueError):
-        raise TeelabError(f"{where}: margin, min_part_score and min_garment_score are numbers") from None
-    return GraspProfile(str(data.get("profile", "custom")), numbers[0], numbers[1], tuple(actions), numbers[2])
+        raise TeelabError(f"{where}: {', '.join(k for k, _ in keys)} are numbers") from None
+    return GraspProfile(str(data.get("profile", "custom")), numbers[0], numbers[1], tuple(actions), *numbers[2:])
 
 
 def load_profile(path: Path | None = None, workspace: Path | None = None) -> GraspProfile:
@@ -254,10 +263,10 @@ def _best_part(garment: Garment, name: str, frame: _Frame, min_score: float) -> 
     return None
 
 
-def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray], garment: Garment,
+def _fallback(rule: Rule, frame: _Frame, found: list[np.ndarray], garment: Garment,
               profile: GraspProfile) -> tuple[list[np.ndarray | None] | None, list[Part], str]:
-    """(points, parts used, what they came from) of a fallback."""
-    region = frame.region
+    """(points, parts used, what they came from) of a rule's fallback."""
+    region, fallback = frame.region, rule.fallback
     if fallback == "halves-top":
         halves = [_best_part(garment, n, frame, profile.min_part_score) for n in ("top-half", "bottom-half")]
         if all(halves):
@@ -265,7 +274,7 @@ def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray], garment: Ga
             return [geo.beyond(top_mask, bottom_mask)], [top, bottom], "halves-top of top-half and bottom-half"
         fallback = "axis-top"
     if fallback == "axis-top":
-        return [geo.axis_top(region)], [], "axis-top of garment mask"
+        return [geo.axis_top(region, rule.step)], [], "axis-top of garment mask"
     if fallback == "peak":
         return [geo.peak(region)], [], "peak of garment mask"
     if fallback == "extremes" and found:  # one sleeve seen: the other end lies across from it
@@ -300,7 +309,7 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     else:
         why = f"no visible {rule.part}"
     found = [m for _, m in usable] if rule.fallback == "extremes" else []
-    points, used, source = _fallback(rule.fallback, frame, found, garment, profile)
+    points, used, source = _fallback(rule, frame, found, garment, profile)
     placed = frame.place(points or [None])
     if placed is None:
         return None
@@ -321,7 +330,8 @@ def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
     proposals = []
     for garment, region in zip(items, regions, strict=True):
         rule = act.rule_for(garment.state)
-        if rule is None or garment.layer not in act.layers or np.count_nonzero(region) < MIN_PIXELS:
+        if rule is None or garment.layer not in act.layers or garment.layer_score < profile.min_layer_score \
+                or np.count_nonzero(region) < MIN_PIXELS:
             continue
         proposal = _propose_one(garment, region, rule, act, profile, fallback)
         if proposal is not None:

@@ -112,9 +112,10 @@ def opposite(region: np.ndarray, centre: np.ndarray, point: np.ndarray) -> np.nd
     return points[int(np.argmax((points - centre) @ direction))]
 
 
-def axis_top(region: np.ndarray) -> np.ndarray | None:
-    """Where a collar would be from the outline alone: on the major axis, a step in from
-    the end that is wider across (shoulders and sleeves are wider than the hem)."""
+def axis_top(region: np.ndarray, step: float = AXIS_TOP_STEP) -> np.ndarray | None:
+    """Where a collar would be from the outline alone: on the major axis, ``step`` of the
+    length in from the end that is wider across (shoulders and sleeves are wider than the
+    hem)."""
     points = pixels(region)
     if len(points) < 3:
         return None
@@ -127,7 +128,7 @@ def axis_top(region: np.ndarray) -> np.ndarray | None:
         return float(across[sel].max() - across[sel].min()) if sel.any() else 0.0
 
     top_is_high = width(along >= high - band) >= width(along <= low + band)
-    end = high - AXIS_TOP_STEP * (high - low) if top_is_high else low + AXIS_TOP_STEP * (high - low)
+    end = high - step * (high - low) if top_is_high else low + step * (high - low)
     return centre + end * major
 
 

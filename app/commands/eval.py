@@ -18,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="score a predictions folder without running a model")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="val")
     p.add_argument("--tasks", type=comma_list, help="tasks to score (default: all in common)")
+    p.add_argument("--grasp-profile", type=Path, metavar="FILE",
+                   help="grasp profile for the grasp scores (default: the shipped one)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--imgsz", type=image_size, help="inference size (default: the checkpoint's)")
     add_prediction_arguments(p)
@@ -30,6 +32,10 @@ def run(args: argparse.Namespace) -> int:
     from model.evaluate import evaluate_folders
 
     grasp = df.task_file(args.data, df.GRASP_TASK).is_file()
+    if grasp:  # a bad profile is refused before the model runs
+        from labeller.grasp import load_profile
+
+        profile = load_profile(args.grasp_profile)
     with warnings.catch_warnings(record=True) as caught, tempfile.TemporaryDirectory() as tmp:
         warnings.simplefilter("always")
         if args.predictions is not None:
@@ -41,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         if grasp and df.task_file(predicted, "state").is_file():
             from labeller.grasp_eval import evaluate_grasp
 
-            report["grasp"] = evaluate_grasp(args.data, predicted, args.split)
+            report["grasp"] = evaluate_grasp(args.data, predicted, args.split, profile)
     for warning in caught:
         if issubclass(warning.category, DataWarning):
             print(f"teelab: warning: {warning.message}", file=sys.stderr)

@@ -187,3 +187,33 @@ def test_workspace_profile_overrides_the_shipped_one(tmp_path):
     (tmp_path / "grasp-profile.json").write_text(json.dumps(data))
     assert load_profile(workspace=tmp_path).names == ["spread"]
     assert load_profile(workspace=tmp_path / "none").names == ["pick-top", "spread", "fold-across"]
+
+
+def test_a_top_layer_scored_under_min_layer_score_is_not_grasped():
+    # The layer head calls many covered garments "top" at a low score: under the
+    # profile's min_layer_score the garment is not sure to lie on top, so no pick-top.
+    shirt = flat_shirt()
+    shirt.layer_score = PROFILE.min_layer_score - 0.05
+    assert propose([shirt], PROFILE, "pick-top") == []
+    shirt.layer_score = PROFILE.min_layer_score + 0.05
+    assert len(propose([shirt], PROFILE, "pick-top")) == 1
+
+
+def test_axis_top_steps_in_by_the_rules_step(tmp_path):
+    shirt = flat_shirt()
+    shirt.parts = []
+    data = json.loads(grasp.PROFILE_FILE.read_text())
+    flat_rule = data["actions"][0]["rules"][0]
+    points = {}
+    for step in (0.05, 0.3):
+        flat_rule["step"] = step
+        (tmp_path / "p.json").write_text(json.dumps(data))
+        (proposal,) = propose([shirt], load_profile(tmp_path / "p.json"), "pick-top")
+        assert "axis-top of garment mask" in proposal.rule
+        points[step] = proposal.points[0]
+    # The shirt runs from y 100 (shoulders) to 260 (hem): the step is a share of that.
+    assert abs(points[0.3][1] - points[0.05][1] - 0.25 * 160) < 8, points
+    flat_rule["step"] = 0.7
+    (tmp_path / "p.json").write_text(json.dumps(data))
+    with pytest.raises(TeelabError, match="step 0.7 is not a share"):
+        load_profile(tmp_path / "p.json")
