@@ -138,12 +138,16 @@ def test_fold_across_takes_the_hem_corners():
 
 def test_stack_takes_the_innermost_point_of_its_top_half():
     heap = disc(160, 160, 80)
-    top = disc(190, 150, 35) & heap
+    # The last drop: a round lump with a thin fold trailing off it, so that its innermost
+    # point (the lump's centre) is not its centroid (pulled 10 px toward the fold).
+    top = (disc(190, 150, 35) | poly([(110, 196), (190, 196), (190, 206), (110, 206)])) & heap
     stack = Garment(3, "stack", "top", heap, score=0.8, layer_score=0.7,
                     parts=[Part("top-half", 0.5, top), Part("bottom-half", 0.5, heap & ~top)])
     (proposal,) = propose([stack], PROFILE, "pick-top")
     x, y = proposal.points[0]
     assert np.hypot(x - 190, y - 150) < 4.0, proposal.points  # the heap's own centre is 30 px away
+    centroid = np.argwhere(top).mean(axis=0)[::-1]
+    assert np.hypot(*(centroid - (190, 150))) > 8.0  # so the test tells the peak from it
     assert proposal.score == pytest.approx(0.8 * 0.7 * 0.5)
     stack.parts = []
     (fallback,) = propose([stack], PROFILE, "pick-top")
