@@ -42,7 +42,10 @@ def test_one_line_per_image_in_the_design_format(piles):
         h, w = image.shape[:2]
         expected = propose(garments_from_predictions(predictor.predict(image)[0], profile.min_garment_score),
                            profile, "pick-top")
-        assert [p.to_json() for p in expected] == line["proposals"]
+        # The same proposals; scores to 1e-4, since the CLI's one torch thread and this
+        # process's several sum the network's floats in another order.
+        got = [{**p, "score": pytest.approx(p["score"], abs=1e-4)} for p in line["proposals"]]
+        assert [p.to_json() for p in expected] == got
         scores = [p["score"] for p in line["proposals"]]
         assert scores == sorted(scores, reverse=True) and all(0 < s <= 1 for s in scores)
         for proposal in line["proposals"]:
