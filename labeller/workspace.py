@@ -19,13 +19,13 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session
 
+from common.errors import TeelabError
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
 from db.models import Image, Task, TaskClass
 from labeller import grasp
 from labeller.schema import KEYPOINTS, Schema, TaskDef, load_schema
-from model.dataset_folder import GRASP_TASK
-from model.errors import TeelabError
+from model.data.dataset_folder import GRASP_TASK
 
 DB_FILE = "teelab.db"
 CONFIG_FILE = "workspace.json"
