@@ -100,6 +100,42 @@ ClickHandler = Callable[[float, float, str | None], None]
 VertexHandler = Callable[[int, float, float], None]
 
 
+def add_drag_points(client: viser.ClientHandle, name: str, vertices: np.ndarray, positions: np.ndarray,
+                    scales: np.ndarray, colors: np.ndarray, points: Callable[[], np.ndarray],
+                    frame: Callable[[], PixelFrame | None], preview: VertexHandler,
+                    moved: VertexHandler):
+    """One flat mesh (``vertices``, wound to face the camera) per point, as a batch a drag
+    can take: ``preview(index, x, y)`` follows the drag in the browser, ``moved(index, x,
+    y)`` gets the full-resolution pixel it ended on (in viser's thread pool). ``points()``
+    and ``frame()`` give the pixels shown and the frame when the drag happens."""
+    handle = client.scene.add_batched_meshes_simple(
+        name, vertices, _QUAD_FACES, np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(positions), 1)),
+        positions, batched_scales=scales, batched_colors=colors, side="double", lod="off",
+        material="toon3", cast_shadow=False, receive_shadow=False)
+    grab: dict[int, np.ndarray] = {}
+
+    @handle.on_drag
+    async def dragged(event: viser.SceneNodeDragEvent) -> None:
+        index, pixel_frame, shown = event.instance_index, frame(), points()
+        if index is None or index >= len(shown) or pixel_frame is None:
+            return
+        if event.phase == "start":
+            grab[index] = np.asarray(event.start_position[:2], dtype=np.float64)
+            return
+        if index not in grab:
+            return
+        step = (np.asarray(event.end_position[:2]) - grab[index]) / pixel_frame.units_per_pixel
+        x, y = shown[index] + step
+        if event.phase == "update":
+            preview(index, x, y)
+            return
+        del grab[index]
+        # The store write blocks; keep it off the event loop.
+        await asyncio.get_running_loop().run_in_executor(None, moved, index, float(x), float(y))
+
+    return handle
+
+
 class Canvas:
     """Scene nodes of one client. Handlers get full-resolution pixels."""
 
@@ -272,34 +308,9 @@ class Canvas:
             self._vertices.visible = True
 
     def _add_vertex_quads(self, positions: np.ndarray, scales: np.ndarray, colors: np.ndarray):
-        handle = self.client.scene.add_batched_meshes_simple(
-            "/selection/vertices", _QUAD_VERTICES * VERTEX_HALF, _QUAD_FACES,
-            np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(positions), 1)), positions,
-            batched_scales=scales, batched_colors=colors, side="double", lod="off",
-            material="toon3", cast_shadow=False, receive_shadow=False)
-        grab: dict[int, np.ndarray] = {}
-
-        @handle.on_drag
-        async def dragged(event: viser.SceneNodeDragEvent) -> None:
-            index = event.instance_index
-            if index is None or index >= len(self._vertex_xy) or self.frame is None:
-                return
-            if event.phase == "start":
-                grab[index] = np.asarray(event.start_position[:2], dtype=np.float64)
-                return
-            if index not in grab:
-                return
-            moved = (np.asarray(event.end_position[:2]) - grab[index]) / self.frame.units_per_pixel
-            x, y = self._vertex_xy[index] + moved
-            if event.phase == "update":
-                self._preview_vertex(index, x, y)
-                return
-            del grab[index]
-            # The store write blocks; keep it off the event loop.
-            await asyncio.get_running_loop().run_in_executor(
-                None, self._on_vertex_moved, index, float(x), float(y))
-
-        return handle
+        return add_drag_points(self.client, "/selection/vertices", _QUAD_VERTICES * VERTEX_HALF, positions,
+                               scales, colors, lambda: self._vertex_xy, lambda: self.frame,
+                               self._preview_vertex, self._on_vertex_moved)
 
     def _preview_vertex(self, index: int, x: float, y: float) -> None:
         """Moves one quad and its two edges in the browser only, while the drag lasts."""

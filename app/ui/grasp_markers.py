@@ -10,13 +10,12 @@ the session stores it through ``labeller.edits.move_keypoints``.
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Callable
 
 import numpy as np
 import viser
 
-from app.ui.canvas import Canvas, slot_count
+from app.ui.canvas import Canvas, add_drag_points, slot_count
 from app.ui.text import as_text
 from app.ui.views import GraspView, ImageView
 
@@ -28,11 +27,8 @@ SELECTED_COLOR = (255, 255, 255)
 ACCEPTED_MARK = " ✓"
 NO_GRASP = "_Click a grasp marker (or press **J**) to select it._"
 
-# A diamond: the vertex quad turned by 45 degrees, wound to face the camera (-z).
+# A diamond: the vertex quad turned by 45 degrees, wound the same way (to face -z).
 _DIAMOND = np.array([[0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]], np.float32)
-_FACES = np.array([[0, 2, 1], [0, 3, 2]], np.uint32)
-
-MoveHandler = Callable[[int, int, float, float], None]  # shape id, point index, x, y
 
 
 def grasp_summary(grasp: GraspView | None) -> str:
@@ -167,35 +163,12 @@ class GraspMarkers:
         self._shown_labels = wanted
 
     def _add_mesh(self, positions: np.ndarray, scales: np.ndarray, colors: np.ndarray):
-        handle = self.client.scene.add_batched_meshes_simple(
-            "/grasps/markers", _DIAMOND * MARKER_HALF, _FACES,
-            np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(positions), 1)), positions,
-            batched_scales=scales, batched_colors=colors, side="double", lod="off",
-            material="toon3", cast_shadow=False, receive_shadow=False)
-        grab: dict[int, np.ndarray] = {}
+        return add_drag_points(self.client, "/grasps/markers", _DIAMOND * MARKER_HALF, positions, scales,
+                               colors, lambda: self._xy, lambda: self.canvas.frame, self._preview, self._moved)
 
-        @handle.on_drag
-        async def dragged(event: viser.SceneNodeDragEvent) -> None:
-            index, frame = event.instance_index, self.canvas.frame
-            if index is None or index >= len(self._slots) or frame is None:
-                return
-            if event.phase == "start":
-                grab[index] = np.asarray(event.start_position[:2], dtype=np.float64)
-                return
-            if index not in grab:
-                return
-            moved = (np.asarray(event.end_position[:2]) - grab[index]) / frame.units_per_pixel
-            x, y = self._xy[index] + moved
-            if event.phase == "update":
-                self._preview(index, x, y)
-                return
-            del grab[index]
-            grasp_index, point = self._slots[index]
-            # The store write blocks; keep it off the event loop.
-            await asyncio.get_running_loop().run_in_executor(
-                None, self._act, "move_grasp", self._grasps[grasp_index].shape_id, point, float(x), float(y))
-
-        return handle
+    def _moved(self, index: int, x: float, y: float) -> None:
+        grasp, point = self._slots[index]
+        self._act("move_grasp", self._grasps[grasp].shape_id, point, x, y)
 
     def _preview(self, index: int, x: float, y: float) -> None:
         """Moves one marker in the browser only, while the drag lasts."""

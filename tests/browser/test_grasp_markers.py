@@ -67,13 +67,7 @@ def test_drag_a_grasp_marker_accept_it_and_find_it_in_store_and_export(grasps):
     ui.close_notifications(page)
     sx, sy = screen.to_screen(*before[0])
     dx, dy = MOVE_PX
-    page.mouse.move(sx, sy)
-    page.mouse.down()
-    for step in range(1, 13):
-        page.mouse.move(sx + dx * step / 12, sy + dy * step / 12)
-        page.wait_for_timeout(40)
-    page.wait_for_timeout(150)
-    page.mouse.up()
+    ui.drag(page, sx, sy, dx, dy)
 
     moved = store.wait_for(image_id, lambda r: not np.allclose(_points(r.shape(grasp.id)), before))
     after = _points(moved.shape(grasp.id))

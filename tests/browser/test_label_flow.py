@@ -157,13 +157,7 @@ def test_dragging_a_vertex_moves_the_stored_polygon(flow):
     index = int(np.argmax(np.hypot(*on_screen.T)))  # away from the notices at the top left
     sx, sy = on_screen[index]
     dx, dy = 24.0, 18.0
-    page.mouse.move(sx, sy)
-    page.mouse.down()
-    for step in range(1, 13):
-        page.mouse.move(sx + dx * step / 12, sy + dy * step / 12)
-        page.wait_for_timeout(40)
-    page.wait_for_timeout(150)
-    page.mouse.up()
+    ui.drag(page, sx, sy, dx, dy)
 
     def moved(record):
         return not np.allclose(largest_ring(record.shape(flow.added_id)), ring)

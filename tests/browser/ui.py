@@ -198,6 +198,17 @@ def wait_photo_drawn(page: Page, before: str | None, timeout_ms: int = WAIT_MS) 
     page.evaluate("() => new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)))")
 
 
+def drag(page: Page, sx: float, sy: float, dx: float, dy: float, steps: int = 12) -> None:
+    """A left-drag from screen point (sx, sy) by (dx, dy), in steps as a hand moves."""
+    page.mouse.move(sx, sy)
+    page.mouse.down()
+    for step in range(1, steps + 1):
+        page.mouse.move(sx + dx * step / steps, sy + dy * step / steps)
+        page.wait_for_timeout(40)
+    page.wait_for_timeout(150)
+    page.mouse.up()
+
+
 def press(page: Page, key: str) -> None:
     """A hotkey, with the focus on the canvas (not in a text field)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")
