@@ -9,8 +9,9 @@ and ``rule``. A grasp is written only where its garment is.
 
 from __future__ import annotations
 
+from common.status import Review, Source
 from labeller.grasp import grasp_categories
-from labeller.records import HUMAN_STATUSES, ShapeRecord
+from labeller.records import ShapeRecord
 from labeller.workspace import Workspace
 
 
@@ -27,10 +28,10 @@ def grasp_annotations(ws: Workspace, shapes: list[ShapeRecord], garments: dict[i
         label = shape.labels.get(task)
         if shape.task != task or shape.keypoints is None or label is None:
             continue
-        keep = label.status in HUMAN_STATUSES if reviewed_only else label.status != "rejected"
+        keep = label.status in Review.BY_PERSON if reviewed_only else label.status != Review.REJECTED
         if shape.rejected or not keep:
             report.left_out[f"{task}: {label.status}"] += 1
-            if label.status == "proposed" and open_tasks is not None:
+            if label.status == Review.PROPOSED and open_tasks is not None:
                 open_tasks.add(task)
             continue
         garment = garments.get(shape.parent_id)
@@ -45,9 +46,9 @@ def grasp_annotations(ws: Workspace, shapes: list[ShapeRecord], garments: dict[i
         state = parent.class_of(garment_task) if parent is not None and garment_task else None
         if state is not None:
             ann["state"] = state
-        if label.source == "model" and label.score is not None:
+        if label.source == Source.MODEL and label.score is not None:
             ann["score"] = round(label.score, 4)
-        if label.status == "proposed" and label.model_version:
+        if label.status == Review.PROPOSED and label.model_version:
             ann["model_version"] = label.model_version
         ann.update({k: v for k, v in label.extra.items() if k not in ann})
         result.append(ann)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.status import Review, Source
 from db.models import Image, Shape
 from labeller import geometry
 from labeller.grasp import MaskInstance, garments_from_predictions, propose
@@ -84,7 +85,7 @@ def add_grasps(ws: Workspace, image: Image, version_id: int, proposals: Sequence
     if garment_task is None:
         return
     garment_id = ws.catalog.task_ids[garment_task.name]
-    garments = [s for s in kept if s.task_id == garment_id and s.status != "rejected"]
+    garments = [s for s in kept if s.task_id == garment_id and s.status != Review.REJECTED]
     garments += new_by_task.get(garment_task.name, [])
     candidates = grasp_candidates(ws, proposals, image.height, image.width) if garments else []
     task_id = ws.catalog.task_ids[ws.grasp_task.name]
@@ -100,8 +101,8 @@ def add_grasps(ws: Workspace, image: Image, version_id: int, proposals: Sequence
         if (parent_id, class_id) in reviewed:
             report.dropped[f"{ws.grasp_task.name}: a person reviewed that grasp"] += 1
             continue
-        shape = new_keypoints_shape(image, task_id, candidate.keypoints, source="model", status="proposed",
+        shape = new_keypoints_shape(image, task_id, candidate.keypoints, source=Source.MODEL, status=Review.PROPOSED,
                                     parent_id=parent_id, model_version_id=version_id, score=candidate.score)
-        new_label(shape, task_id, class_id, source="model", status="proposed", model_version_id=version_id,
+        new_label(shape, task_id, class_id, source=Source.MODEL, status=Review.PROPOSED, model_version_id=version_id,
                   score=candidate.score, extra={"rule": candidate.rule})
         report.proposals[ws.grasp_task.name] += 1

@@ -17,6 +17,7 @@ import numpy as np
 
 from app.ui.imaging import Display, display_copy
 from app.ui.views import FindingView, GraspView, ImageView, LabelView, ShapeView
+from common.status import Review
 from labeller import consistency, records
 from labeller.media import read_bgr
 from labeller.workspace import Workspace
@@ -104,7 +105,7 @@ def grasp_views(shapes: Sequence[records.ShapeRecord], task: str) -> list[GraspV
     views = []
     for shape in shapes:
         label = shape.labels.get(task)
-        if shape.keypoints is None or shape.rejected or label is None or label.status == "rejected":
+        if shape.keypoints is None or shape.rejected or label is None or label.status == Review.REJECTED:
             continue
         views.append(GraspView(shape_id=shape.id, action=label.class_name,
                                points=np.asarray(shape.keypoints, np.float64).reshape(-1, 3)[:, :2],
