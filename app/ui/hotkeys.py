@@ -92,7 +92,8 @@ def help_markdown() -> str:
         rows.append(f"| {hotkey.shown} | {hotkey.label} |")
     mouse = ("Click: select the top-most shape. Drag a red vertex: move it. Shift+click near "
              "an edge: add a vertex there. Click a grasp marker (a diamond with its action's "
-             "name) to select it; drag it to move its point. Right-drag: pan. Wheel: zoom. "
+             "name) to select it and the shape under it; drag it to move its point. "
+             "Right-drag: pan. Wheel: zoom. "
              "Ctrl+K: every command.")
     return "| key | does |\n|---|---|\n" + "\n".join(rows) + f"\n\n{mouse}"
 

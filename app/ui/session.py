@@ -332,9 +332,8 @@ class AnnotatorSession:
             self._show_selection()
             return
         grasp = self.grasps.marker_near(x, y)
-        if grasp is not None:  # markers lie above the cloth: a click there means the marker
+        if grasp is not None:  # the marker, and (below) the cloth under it, as everywhere
             self.grasps.select(grasp)
-            return
         hit = pick(self._id_map, self._pickable, self.canvas.display, x, y)
         self.selected = hit.shape_id if hit is not None else None
         self.vertex = None
@@ -382,6 +381,7 @@ class AnnotatorSession:
         self.selected, self.vertex = None, None
         self._show_selection()
         self.instances.show(None, None)
+        self.grasps.select(None)
 
     # -- draw mode -----------------------------------------------------------------------
     def start_drawing(self) -> None:

@@ -5,6 +5,8 @@ moved point."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from pycocotools.coco import COCO
@@ -89,6 +91,18 @@ def test_drag_a_grasp_marker_accept_it_and_find_it_in_store_and_export(grasps):
     assert np.allclose(np.asarray(ann["keypoints"], float).reshape(-1, 3)[:, :2], after, atol=0.01)
     assert coco.loadCats(ann["category_id"])[0]["name"] == grasp.labels["grasp"].class_name
     assert ann["garment_id"] == grasp.parent_id
+
+
+def test_j_selects_an_open_grasp_and_shift_g_rejects_it(grasps):
+    _, page, store, image_id = grasps
+    ui.press(page, "j")  # open proposals first: the one accepted above comes last
+    ui.wait_text(page, r"Grasp #\d+")
+    grasp_id = int(re.search(r"Grasp #(\d+)", ui.panel_text(page)).group(1))
+    assert store.image(image_id).shape(grasp_id).labels["grasp"].status == "proposed"
+    ui.press(page, "Shift+G")
+    record = store.wait_for(image_id, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
+    assert record.shape(grasp_id).status == "rejected"
+    assert store.audit("gina", image_id)[-1].action == "reject"
 
 
 def test_help_lists_the_grasp_hotkeys(grasps):
