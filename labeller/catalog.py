@@ -7,14 +7,15 @@ classes that the schema gained (a new workspace, or a ``schema.json`` that added
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from common.errors import TeelabError
 from db.models import Task, TaskClass
-from labeller.schema import Schema
+from labeller.schema import Schema, TaskDef
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,11 @@ class Catalog:
     def class_name(self, class_id: int) -> str:
         return self.classes[class_id][1]
 
+    def class_names(self, task: str) -> tuple[str, ...]:
+        """A task's class names in their stored (index) order."""
+        return tuple(name for t, name, _ in sorted(
+            (v for v in self.classes.values() if v[0] == task), key=lambda v: v[2]))
+
 
 def read_catalog(session: Session) -> Catalog:
     """The task and class ids the store holds."""
@@ -53,12 +59,19 @@ def read_catalog(session: Session) -> Catalog:
         classes={cid: (task, name, index) for cid, task, name, index in class_rows})
 
 
-def sync_schema(session: Session, schema: Schema) -> Catalog:
+def sync_schema(session: Session, schema: Schema, extra: Sequence[TaskDef] = ()) -> Catalog:
     """Adds the schema's tasks and classes that the store lacks (in a write session);
-    refuses a schema that reorders or drops a task's stored classes."""
+    refuses a schema that reorders or drops a task's stored classes. ``extra`` tasks (the
+    grasp task, whose classes are a profile's actions) keep their stored classes and gain
+    the ones the profile adds, in any order."""
     tasks = {t.name: t for t in session.scalars(select(Task))}
-    for position, spec in enumerate(schema.tasks):
+    for position, spec in enumerate([*schema.tasks, *extra]):
         task = tasks.get(spec.name)
+        if task is not None and spec in extra:
+            # A workspace's own grasp profile may name other actions: they come after the
+            # stored ones, which stay (their grasps are in the store).
+            kept = [c.name for c in task.classes]
+            spec = replace(spec, classes=tuple(kept) + tuple(n for n in spec.classes if n not in kept))
         if task is None:
             task = Task(name=spec.name, type=spec.type, shapes=spec.shapes,
                         parent_task=spec.parent, excludes=list(spec.excludes),
