@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from labeller.catalog import sync_schema
 from labeller.summary import refresh_stale_summaries
 from labeller.workspace import Workspace
 
@@ -23,7 +22,7 @@ def open_workspace(path: Path, db_url: str | None = None, *, create: bool = Fals
     ws = Workspace.open_or_create(path, db_url) if create else Workspace.open(path, db_url)
     try:
         with ws.write() as session:
-            ws.catalog = sync_schema(session, ws.schema)
+            ws.sync_catalog(session)
         refresh_stale_summaries(ws)
     except BaseException:
         ws.close()

@@ -12,6 +12,7 @@ import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from functools import cached_property
 from pathlib import Path
 
@@ -23,8 +24,10 @@ from common.errors import TeelabError
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
 from db.models import Image
+from labeller import grasp
 from labeller.catalog import Catalog, read_catalog, sync_schema
-from labeller.schema import Schema, load_schema
+from labeller.schema import KEYPOINTS, Schema, TaskDef, load_schema
+from model.data.dataset_folder import GRASP_TASK
 
 DB_FILE = "teelab.db"
 CONFIG_FILE = "workspace.json"
@@ -40,6 +43,14 @@ class Workspace:
         self.engine = make_engine(db_url)
         self.sessions = make_sessionmaker(self.engine)
         self.schema: Schema = load_schema(self.path)
+        if GRASP_TASK in self.schema.names:
+            raise TeelabError(f"task name {GRASP_TASK!r} is kept for grasp points; rename that task")
+        self.grasp_profile = grasp.load_profile(workspace=self.path)
+        garment = self.schema.garment_task
+        # Grasp points are a store task of kind keypoints, one class per robot action of
+        # the grasp profile; they are derived from the model's instances, never trained.
+        self.grasp_task = TaskDef(name=GRASP_TASK, type=KEYPOINTS, classes=tuple(self.grasp_profile.names),
+                                  parent=garment.name if garment else None)
         upgrade(self.engine)
 
     @cached_property
@@ -48,6 +59,12 @@ class Workspace:
         :func:`labeller.opening.open_workspace` set it when they write new ones)."""
         with self.session() as session:
             return read_catalog(session)
+
+    def sync_catalog(self, session: Session) -> None:
+        """Writes the tasks and classes the schema and the grasp profile gained (in a write
+        session) and keeps the grasp task's classes in their stored order."""
+        self.catalog = sync_schema(session, self.schema, extra=(self.grasp_task,))
+        self.grasp_task = replace(self.grasp_task, classes=self.catalog.class_names(GRASP_TASK))
 
     # -- opening -------------------------------------------------------------------------
     @classmethod
@@ -61,7 +78,7 @@ class Workspace:
         _write_private(path / CONFIG_FILE, json.dumps(config, indent=2) + "\n")
         ws = cls(path, db_url or sqlite_url(path / DB_FILE))
         with ws.write() as session:  # a new store starts with the schema's tasks
-            ws.catalog = sync_schema(session, ws.schema)
+            ws.sync_catalog(session)
         return ws
 
     @classmethod

@@ -86,7 +86,8 @@ def test_an_older_workspace_is_upgraded_when_opened(tmp_path, db_url):  # noqa: 
         assert stored(ws) == ((0, 0, 0.0, 0), 1)
     # The commands' open does the upkeep.
     with open_workspace(path) as ws:
-        assert stored(ws) == ((1, 1, 0.7, SUMMARY_VERSION), 7 + 2 + 4)  # tasks were added
+        # The schema's other classes and tasks were added, and the grasp profile's 3 actions.
+        assert stored(ws) == ((1, 1, 0.7, SUMMARY_VERSION), 7 + 2 + 4 + 3)
         assert ws.catalog.class_id("parts", "sleeve")
 
 
