@@ -9,9 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# Share of the garment's extent along its axis that axis-top steps in from the wide end:
-# about where the collar sits on a flat shirt.
-AXIS_TOP_STEP = 0.12
+from labeller.grasp_profile import AXIS_TOP_STEP
+
 # Share of the extent at each end whose width says which end has the shoulders.
 AXIS_END_BAND = 0.2
 # The collar's centre lies this share of the way from the bottom half's centre to the top

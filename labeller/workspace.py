@@ -24,7 +24,7 @@ from common.errors import TeelabError
 from db.engine import make_engine, make_sessionmaker, sqlite_url, write_session
 from db.migrate import upgrade
 from db.models import Image
-from labeller import grasp
+from labeller import grasp_profile as grasp
 from labeller.catalog import Catalog, read_catalog, sync_schema
 from labeller.schema import KEYPOINTS, Schema, TaskDef, load_schema
 from model.data.dataset_folder import GRASP_TASK
