@@ -6,6 +6,7 @@ moved point."""
 from __future__ import annotations
 
 import re
+import time
 
 import numpy as np
 import pytest
@@ -43,6 +44,12 @@ def grasps(synth_dataset, tmp_path_factory, browser):
 
 def _points(shape) -> np.ndarray:
     return np.asarray(shape.keypoints, float).reshape(-1, 3)[:, :2]
+
+
+def _grasp_shown(page) -> int | None:
+    """The id of the grasp the Grasp points panel names, if any."""
+    match = re.search(r"Grasp #(\d+)", ui.panel_text(page))
+    return int(match.group(1)) if match else None
 
 
 def _loneliest(record):
@@ -95,9 +102,12 @@ def test_drag_a_grasp_marker_accept_it_and_find_it_in_store_and_export(grasps):
 
 def test_j_selects_an_open_grasp_and_shift_g_rejects_it(grasps):
     _, page, store, image_id = grasps
-    ui.press(page, "j")  # open proposals first: the one accepted above comes last
-    ui.wait_text(page, r"Grasp #\d+")
-    grasp_id = int(re.search(r"Grasp #(\d+)", ui.panel_text(page)).group(1))
+    shown = _grasp_shown(page)  # the grasp accepted above
+    ui.press(page, "j")  # open proposals first: the accepted one comes last
+    deadline = time.monotonic() + ui.WAIT_MS / 1000
+    while (grasp_id := _grasp_shown(page)) in (None, shown):
+        assert time.monotonic() < deadline, "J selected no other grasp"
+        page.wait_for_timeout(50)
     assert store.image(image_id).shape(grasp_id).labels["grasp"].status == "proposed"
     ui.press(page, "Shift+G")
     record = store.wait_for(image_id, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
