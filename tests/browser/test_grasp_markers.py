@@ -102,17 +102,20 @@ def test_drag_a_grasp_marker_accept_it_and_find_it_in_store_and_export(grasps):
 
 def test_j_selects_an_open_grasp_and_shift_g_rejects_it(grasps):
     _, page, store, image_id = grasps
-    shown = _grasp_shown(page)  # the grasp accepted above
-    ui.press(page, "j")  # open proposals first: the accepted one comes last
+    ui.press(page, "n")
+    other = ui.wait_image(page, other_than=image_id)
+    open_ids = {s.id for s in store.image(other).shapes
+                if s.task == "grasp" and s.labels["grasp"].status == "proposed"}
+    assert open_ids, f"image {other} has no open grasp"
+    ui.press(page, "j")
     deadline = time.monotonic() + ui.WAIT_MS / 1000
-    while (grasp_id := _grasp_shown(page)) in (None, shown):
-        assert time.monotonic() < deadline, "J selected no other grasp"
+    while (grasp_id := _grasp_shown(page)) not in open_ids:
+        assert time.monotonic() < deadline, f"J selected none of {open_ids}: {ui.panel_text(page)[-600:]}"
         page.wait_for_timeout(50)
-    assert store.image(image_id).shape(grasp_id).labels["grasp"].status == "proposed"
     ui.press(page, "Shift+G")
-    record = store.wait_for(image_id, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
+    record = store.wait_for(other, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
     assert record.shape(grasp_id).status == "rejected"
-    assert store.audit("gina", image_id)[-1].action == "reject"
+    assert store.audit("gina", other)[-1].action == "reject"
 
 
 def test_help_lists_the_grasp_hotkeys(grasps):
