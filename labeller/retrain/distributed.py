@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from common.errors import TeelabError
+from model.train.metrics_log import metrics_path, read_metrics
 
 if TYPE_CHECKING:
     from model.train.loop import TrainConfig
@@ -29,11 +30,11 @@ def train_distributed(config: TrainConfig, config_file: Path, nproc: int, log_fi
     log = open(log_file, "ab")  # noqa: SIM115 (the child holds it)
     child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                              preexec_fn=_die_with_parent)
-    metrics, started = Path(config.out) / "metrics.jsonl", time.monotonic()
+    metrics, started = metrics_path(config.out), time.monotonic()
     try:
         while child.poll() is None:
             time.sleep(POLL_S)
-            done = len(metrics.read_text().splitlines()) if metrics.is_file() else 0
+            done = len(read_metrics(metrics))
             elapsed = time.monotonic() - started
             eta = elapsed / done * (config.epochs - done) if done else 0.0
             # Steps count epochs here: the ranks report nothing finer to this process.

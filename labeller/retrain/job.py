@@ -30,7 +30,7 @@ from labeller.preannotate import preannotate
 from labeller.promotion import GateDecision
 from labeller.retrain.gate import gate
 from labeller.retrain.progress import ProgressWriter
-from labeller.retrain.publish import evaluate_checkpoint, next_version_name, publish_checkpoint
+from labeller.retrain.publish import evaluate_checkpoint, next_version_name
 from labeller.retrain.settings import load_settings
 from labeller.training_set import TrainingSet, build_training_set
 from labeller.versions import (
@@ -41,6 +41,8 @@ from labeller.versions import (
     update_model_version,
 )
 from labeller.workspace import Workspace
+from model.checkpoint import copy_checkpoint
+from model.train.metrics_log import metrics_path
 
 if TYPE_CHECKING:
     from model.train.loop import TrainConfig
@@ -144,8 +146,8 @@ class RetrainJob:
                         progress={"version": name, "training_set": train_set.to_json()})
         config = self.config(train_set, base, base_meta, tasks)
         best = self.train(config)
-        checkpoint = publish_checkpoint(best, ws.models_dir / name,
-                                        {"parent": base.name if base else None, "version": name})
+        checkpoint = ws.models_dir / name
+        copy_checkpoint(best, checkpoint, {"parent": base.name if base else None, "version": name})
         self.phase("evaluating")
         candidate_metrics = evaluate_checkpoint(checkpoint, train_set.folder, tasks,
                                                 config.imgsz, config.device)
@@ -215,7 +217,7 @@ class RetrainJob:
     def train(self, config: TrainConfig) -> Path:
         """Runs the training loop; returns the best checkpoint (NAME without suffix)."""
         self.phase("training", epoch=0, epochs=config.epochs, step=0)
-        writer = ProgressWriter(self.ws, self.run_id, Path(config.out) / "metrics.jsonl")
+        writer = ProgressWriter(self.ws, self.run_id, metrics_path(config.out))
         if self.request.nproc > 1:
             from labeller.retrain.distributed import train_distributed
 

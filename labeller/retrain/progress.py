@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 from labeller import training_runs as runs
 from labeller.workspace import Workspace
+from model.train.metrics_log import read_metrics
 
 PROGRESS_EVERY_S = 1.0
 
@@ -37,14 +37,9 @@ class ProgressWriter:
 
     def epoch_summary(self) -> dict:
         """The last finished epoch's losses and val mAP per task (from ``metrics.jsonl``)."""
-        if not self.metrics_file.is_file():
+        rows = read_metrics(self.metrics_file)
+        if not rows:
             return {}
-        lines = self.metrics_file.read_text(encoding="utf-8").splitlines()
-        if not lines:
-            return {}
-        try:
-            row = json.loads(lines[-1])
-        except json.JSONDecodeError:  # a line being written
-            return {}
+        row = rows[-1]
         return {"epochs_done": row.get("epoch"), "losses": row.get("loss", {}),
                 "val": row.get("val", {}), "epoch_time_s": row.get("time_s")}

@@ -1,26 +1,13 @@
-"""A run's candidate: its checkpoint published under the next version name, and its scores
-on the run's frozen validation split."""
+"""A run's candidate: the version name it is published under (its checkpoint pair is copied
+there by :func:`model.checkpoint.copy_checkpoint`), and its scores on the run's frozen
+validation split."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from common.files import copy_atomic, read_json, write_json_atomic
 from labeller.versions import list_model_versions
 from labeller.workspace import Workspace
-from model.checkpoint import checkpoint_paths
-
-
-def publish_checkpoint(src: Path, dst: Path, meta: dict) -> Path:
-    """Copies checkpoint ``src`` to ``dst`` (both NAME without suffix): the weights go to a
-    temporary name, are synced and renamed, then the JSON (with ``meta`` merged in) the
-    same way. A reader sees the old pair, no pair, or the whole new one."""
-    src_weights, src_json = checkpoint_paths(src)
-    dst_weights, dst_json = checkpoint_paths(dst)
-    dst_weights.parent.mkdir(parents=True, exist_ok=True)
-    copy_atomic(src_weights, dst_weights)
-    write_json_atomic(dst_json, {**read_json(src_json), **meta})
-    return dst
 
 
 def next_version_name(ws: Workspace) -> str:

@@ -110,13 +110,13 @@ def test_models_promote_refuses_a_version_without_a_checkpoint_before_changing_a
 
 
 def test_a_published_checkpoint_is_whole_under_its_final_name(ws):
-    from labeller.retrain.publish import next_version_name, publish_checkpoint
-    from model.checkpoint import load_checkpoint
+    from labeller.retrain.publish import next_version_name
+    from model.checkpoint import copy_checkpoint, load_checkpoint
 
     _tiny_active_model(ws)
     assert next_version_name(ws) == "v2"
-    target = publish_checkpoint(ws.models_dir / "v1", ws.models_dir / "v2",
-                                {"parent": "v1", "version": "v2"})
+    target = ws.models_dir / "v2"
+    copy_checkpoint(ws.models_dir / "v1", target, {"parent": "v1", "version": "v2"})
     assert sorted(p.name for p in ws.models_dir.iterdir()) == \
         ["v1.json", "v1.safetensors", "v2.json", "v2.safetensors"]  # no temporary left
     model, meta = load_checkpoint(target)
