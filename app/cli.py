@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 from collections.abc import Sequence
@@ -21,11 +22,21 @@ class _Parser(argparse.ArgumentParser):
 
 
 def command_module(name: str):
-    # "import" is a keyword, so its module is import_.py.
-    return importlib.import_module(f"app.commands.{name}_" if name == "import" else f"app.commands.{name}")
+    # "import" is a keyword, so its module is import_.py; "export-model" is export_model.py.
+    module = name.replace("-", "_") + ("_" if name == "import" else "")
+    return importlib.import_module(f"app.commands.{module}")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def named_command(argv: Sequence[str]) -> str | None:
+    """The sub-command ``argv`` names, if any: the top-level parser has no options of its
+    own besides ``--help``, so it is the first word."""
+    return argv[0] if argv and argv[0] in COMMANDS else None
+
+
+def build_parser(only: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The whole CLI. ``only``: the commands whose arguments are added (default: all). The
+    others keep their name and summary, which is all that ``teelab --help`` prints, and
+    their modules are not imported."""
     parser = _Parser(
         prog="teelab",
         description="Label and review t-shirts on tables, with a multi-task model in the loop.",
@@ -34,13 +45,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name, summary in COMMANDS.items():
         command = sub.add_parser(name, help=summary, description=summary)
-        command_module(name).add_arguments(command)
+        if only is None or name in only:
+            command_module(name).add_arguments(command)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     prefer_passive_waiting()  # before any command imports torch (see model.threads)
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Only the named command's module is imported (and its arguments built): start-up cost.
+    named = named_command(argv)
+    args = build_parser(only=[named] if named else []).parse_args(argv)
     try:
         return int(command_module(args.command).run(args) or 0)
     except TeelabError as exc:
@@ -51,5 +66,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The ``teelab`` executable: :func:`main`, then exit.
+
+    The interpreter's shutdown runs full garbage collections over every object still
+    alive; after SQLAlchemy's import that cost 0.15-0.25 CPU-s, as much as the rest of
+    ``teelab models list`` did beside the imports. Freezing moves them out of the
+    collector's reach (they are freed by reference counting as before), so the process
+    ends at once. Only here, where the process ends next: a caller of :func:`main` that
+    goes on (the test suite) keeps its collector as it was."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -14,7 +14,7 @@ from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 
 from common.errors import TeelabError
 from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
-from model.compose import add_task, set_head
+from model.compose import add_task, set_head, share_geometry
 from model.data.augment import AugmentConfig
 from model.data.data_index import specs_from_folder
 from model.data.dataset_folder import check_dataset_folder, task_file
@@ -24,7 +24,7 @@ from model.net.build import build_model
 from model.net.multitask import MultiTaskModel
 from model.predictor import Predictor
 from model.train.distributed import Rank
-from model.train.loss import MultiTaskLoss
+from model.train.multitask_loss import MultiTaskLoss
 
 # Augmentation strengths by name. "light" keeps the colours and the flip and moves shapes
 # only a little: for tiny datasets and short runs that must fit their own images.
@@ -56,6 +56,10 @@ class TrainingSetup:
     sampler: DistributedSampler | None
     parent: str | None
     tasks: list[str]  # the tasks this run trains and validates
+    # Channels-last on a single CPU process: oneDNN's convolutions, forward and backward,
+    # were 6-9 % faster in that layout (CPU time of a 3-task step at 256 px batch 4 and
+    # 320 px batch 8). Weights are saved contiguous whatever the layout.
+    memory_format: torch.memory_format = torch.contiguous_format
 
     @classmethod
     def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
@@ -83,14 +87,17 @@ class TrainingSetup:
         batch = min(max(1, config.batch // rank.world_size), per_rank)
         loader = make_loader(train_set, batch_size=batch, shuffle=True, workers=config.workers,
                              seed=config.seed, sampler=sampler, drop_last=per_rank > batch)
-        model.to(device)
+        memory_format = (torch.channels_last if device.type == "cpu" and not rank.distributed
+                         else torch.contiguous_format)
+        model.to(device, memory_format=memory_format)
         trained: nn.Module = model
         if rank.distributed:
             trained = nn.parallel.DistributedDataParallel(
                 model, device_ids=[rank.local_rank] if device.type == "cuda" else None,
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
-        return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted))
+        return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
+                   memory_format)
 
     def use_training_folder(self, folder: Path) -> None:
         """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
@@ -120,7 +127,8 @@ class TrainingSetup:
             part.set_epoch(epoch)
 
     def to_device(self, batch: dict) -> dict:
-        moved = {"images": batch["images"].to(self.device, non_blocking=True), "meta": batch["meta"]}
+        images = batch["images"].to(self.device, non_blocking=True)
+        moved = {"images": images.contiguous(memory_format=self.memory_format), "meta": batch["meta"]}
         moved["tasks"] = {name: {k: v.to(self.device, non_blocking=True) for k, v in task.items()}
                           for name, task in batch["tasks"].items()}
         return moved
@@ -146,21 +154,23 @@ class TrainingSetup:
 
 
 def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
-                device: str = "cpu", split: str = "val", max_images: int | None = None) -> dict:
+                device: str = "cpu", split: str = "val", max_images: int | None = None,
+                shared_shapes: bool = True) -> dict:
     """The ``eval`` report of ``model`` on ``split`` of ``data`` for ``tasks``.
 
     The predictor keeps the 100 best of conf >= 0.001 per image, as many as COCOeval
     counts; ``max_images`` scores only the split's first images by file name.
     """
     predictor = Predictor(model, device=device, imgsz=imgsz, conf=VAL_CONF, iou=VAL_IOU,
-                          max_det=VAL_MAX_DET)
+                          max_det=VAL_MAX_DET, shared_shapes=shared_shapes)
     return evaluate_model(predictor.predict, [model.specs[t] for t in tasks], data, split=split,
                           tasks=tasks, max_images=max_images)
 
 
 def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
     """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
-    with the heads of ``config.task_heads``; ``--resume`` keeps the run's own heads."""
+    with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
+    group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
     model, parent = _starting_model(config, wanted)
     if not config.resume:
         for task, variant in config.task_heads.items():
@@ -168,6 +178,8 @@ def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | Non
                 raise TeelabError(f"--task-heads names {task!r}, which is not trained "
                                   f"(tasks: {', '.join(wanted)})")
             set_head(model, task, variant)
+        for group in config.shared_geometry:
+            share_geometry(model, list(group))
     return model, parent
 
 
@@ -180,8 +192,8 @@ def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | No
         model, meta = load_checkpoint(last)
         return model, meta.get("parent")
     if config.weights is None:
-        return build_model([folder_specs[t] for t in wanted], scale=config.scale,
-                           head=config.head), None
+        return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
+                           shared_geometry=config.shared_geometry), None
     model, _ = load_checkpoint(config.weights)
     for name in wanted:
         if name not in model.specs:

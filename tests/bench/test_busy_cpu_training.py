@@ -29,7 +29,7 @@ import json, sys, time
 from model.threads import pick_threads, prefer_passive_waiting
 prefer_passive_waiting()
 import torch
-from model.train.loop.loop import TrainConfig, train
+from model.train.loop import TrainConfig, train
 policy = pick_threads()
 modes, ticks = [], [time.perf_counter()]
 def after_step(progress):

@@ -15,8 +15,9 @@ from sqlalchemy import func, select
 
 from common.files import write_json_atomic
 from db.models import AuditEntry
-from labeller import edits, geometry, import_predictions, preannotate
+from labeller import edits, geometry
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions, preannotate
 from labeller.records import load_image
 from labeller.versions import register_model_version
 from model.data import dataset_folder as dsf

@@ -4,16 +4,16 @@ A keypoints shape keeps its points as COCO does, ``[x1, y1, v1, x2, y2, v2, ...]
 original image pixels, and an empty polygon; ``model_keypoints`` keeps what the model
 proposed once a person moves a point. Other shapes leave both NULL.
 
-Revision ID: 0004
-Revises: 0003
+Revision ID: 0005
+Revises: 0004
 Create Date: 2027-01-05
 """
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0004"
-down_revision = "0003"
+revision = "0005"
+down_revision = "0004"
 branch_labels = None
 depends_on = None
 
