@@ -51,6 +51,8 @@ class OnnxNetwork:
             raise TeelabError(f"{json_path}: onnx.outputs must list name, task and key")
         self.meta = meta
         self.specs: dict[str, TaskSpec] = {spec.name: spec for spec in task_specs(meta)}
+        # The checkpoint's groups, so that the Predictor keeps one shape per garment here too.
+        self.shared_geometry: list[list[str]] = meta.get("shared_geometry", [])
         self.imgsz = int(meta["imgsz"])
         self._outputs = [(o["name"], o["task"], o["key"]) for o in outputs]
         unknown = sorted({task for _, task, _ in self._outputs} - set(self.specs))

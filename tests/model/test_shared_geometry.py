@@ -307,3 +307,24 @@ def test_a_shared_branch_learns_state_and_layer_apart_on_the_same_shapes():
                     f"{task} garment {g}: {found[best].class_name}, not class {class_id}"
                 mask_iou = (found[best].mask & mask).sum() / (found[best].mask | mask).sum()
                 assert mask_iou > 0.5, f"{task} garment {g}: mask IoU {mask_iou:.2f}"
+
+
+def test_an_onnx_export_of_a_shared_model_keeps_one_shape_per_garment(tmp_path):
+    import numpy as np
+
+    from model.onnx_export import export_onnx
+    from model.predictor import Predictor
+
+    model = shared_model().eval()
+    with torch.no_grad():
+        for task in ("state", "layer"):
+            for level in model.tasks["state+layer"].head.cls[task]:
+                level[-1].bias.fill_(2.0)
+    save_checkpoint(model, tmp_path / "shared", {"imgsz": IMGSZ})
+    export_onnx(model, json.loads((tmp_path / "shared.json").read_text()), tmp_path / "shared.onnx")
+    predictor = Predictor(str(tmp_path / "shared.onnx"), conf=0.25)
+    assert predictor.follows == {"layer": "state"}
+    image = np.random.default_rng(5).integers(0, 255, (IMGSZ, IMGSZ, 3), dtype=np.uint8)
+    (result,) = predictor.predict([image])
+    shapes = {(inst.box, inst.mask.tobytes()) for inst in result["state"]}
+    assert result["layer"] and all((inst.box, inst.mask.tobytes()) in shapes for inst in result["layer"])
