@@ -13,9 +13,10 @@ import pytest
 from pycocotools.coco import COCO
 
 from common.errors import TeelabError
-from labeller import edits, geometry, import_predictions
+from labeller import edits, geometry
 from labeller.exporter import export_store
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import load_image
 from model.data import dataset_folder as dsf
 from tests.labeller.test_store_preannotate import predictions_folder
