@@ -6,6 +6,7 @@ moved point."""
 from __future__ import annotations
 
 import re
+import time
 
 import numpy as np
 import pytest
@@ -43,6 +44,12 @@ def grasps(synth_dataset, tmp_path_factory, browser):
 
 def _points(shape) -> np.ndarray:
     return np.asarray(shape.keypoints, float).reshape(-1, 3)[:, :2]
+
+
+def _grasp_shown(page) -> int | None:
+    """The id of the grasp the Grasp points panel names, if any."""
+    match = re.search(r"Grasp #(\d+)", ui.panel_text(page))
+    return int(match.group(1)) if match else None
 
 
 def _loneliest(record):
@@ -95,14 +102,20 @@ def test_drag_a_grasp_marker_accept_it_and_find_it_in_store_and_export(grasps):
 
 def test_j_selects_an_open_grasp_and_shift_g_rejects_it(grasps):
     _, page, store, image_id = grasps
-    ui.press(page, "j")  # open proposals first: the one accepted above comes last
-    ui.wait_text(page, r"Grasp #\d+")
-    grasp_id = int(re.search(r"Grasp #(\d+)", ui.panel_text(page)).group(1))
-    assert store.image(image_id).shape(grasp_id).labels["grasp"].status == "proposed"
+    ui.press(page, "n")
+    other = ui.wait_image(page, other_than=image_id)
+    open_ids = {s.id for s in store.image(other).shapes
+                if s.task == "grasp" and s.labels["grasp"].status == "proposed"}
+    assert open_ids, f"image {other} has no open grasp"
+    ui.press(page, "j")
+    deadline = time.monotonic() + ui.WAIT_MS / 1000
+    while (grasp_id := _grasp_shown(page)) not in open_ids:
+        assert time.monotonic() < deadline, f"J selected none of {open_ids}: {ui.panel_text(page)[-600:]}"
+        page.wait_for_timeout(50)
     ui.press(page, "Shift+G")
-    record = store.wait_for(image_id, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
+    record = store.wait_for(other, lambda r: r.shape(grasp_id).labels["grasp"].status == "rejected")
     assert record.shape(grasp_id).status == "rejected"
-    assert store.audit("gina", image_id)[-1].action == "reject"
+    assert store.audit("gina", other)[-1].action == "reject"
 
 
 def test_help_lists_the_grasp_hotkeys(grasps):
