@@ -27,7 +27,8 @@ def test_create_lays_out_the_folder_and_refuses_twice(tmp_path, db_url):  # noqa
     with Workspace.create(tmp_path / "ws", db_url) as ws:
         assert {p.name for p in ws.path.iterdir()} >= {"media", "models", "runs",
                                                         "workspace.json"}
-        assert list(ws.catalog.task_ids) == ["state", "layer", "parts"]
+        # the schema's tasks, then the grasp points' store task (one class per robot action)
+        assert list(ws.catalog.task_ids) == ["state", "layer", "parts", "grasp"]
     with pytest.raises(TeelabError, match="is a workspace already"):
         Workspace.create(tmp_path / "ws", db_url)
     with pytest.raises(TeelabError, match="no teelab workspace"):
