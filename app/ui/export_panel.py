@@ -12,6 +12,7 @@ from datetime import datetime
 
 import viser
 
+from app.ui.actions import Action
 from app.ui.text import as_text
 
 FORMATS = ("coco", "yolo")
@@ -49,7 +50,7 @@ class ExportPanel:
             self.format = gui.add_dropdown("Format", list(FORMATS))
             self.reviewed_only = gui.add_checkbox("Reviewed only", False)
             gui.add_button("Export").on_click(lambda _e: act(
-                "export", export_name(self.name.value), self.format.value,
+                Action.EXPORT, export_name(self.name.value), self.format.value,
                 bool(self.reviewed_only.value)))
             self.result = gui.add_markdown("")
 

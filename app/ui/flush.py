@@ -6,32 +6,48 @@ milliseconds (software WebGL), a panel update that shares a window with the outl
 belongs to waits for that frame. ``client.flush()`` only asks the server's window loop
 to send now; the loop runs on viser's event-loop thread, and a handler thread that goes
 straight on queueing scene messages usually gets them into the same window. So after the
-flush this waits until the loop has taken the queued messages.
+flush this waits until the event loop has run a few turns: the loop wakes on the flush
+and takes what is queued within those turns.
+
+Only viser's public API: ``ClientHandle.flush`` and ``ViserServer.get_event_loop``.
 """
 
 from __future__ import annotations
 
-import time
+import asyncio
+import concurrent.futures
 
 import viser
 
 SEND_WAIT_S = 0.05  # the most a handler waits for its GUI window to leave
+# Turns of the event loop to wait: the flush wakes a waiter, which wakes the window loop,
+# which takes the queued messages; a few spare turns cover a loop that was busy sending.
+LOOP_TURNS = 8
 
 
-def send_apart(client: viser.ClientHandle, timeout_s: float = SEND_WAIT_S) -> None:
+async def _turns(count: int) -> None:
+    for _ in range(count):
+        await asyncio.sleep(0)
+
+
+def send_apart(client: viser.ClientHandle, loop: asyncio.AbstractEventLoop | None,
+               timeout_s: float = SEND_WAIT_S) -> None:
     """Sends every message queued so far for ``client`` in its own window, before any that
-    follow. Waits at most ``timeout_s`` (a window that has not left by then still goes
-    first; it may only share its window with what comes next)."""
+    follow. Waits at most ``timeout_s`` for viser's event ``loop`` (a window that has not
+    left by then still goes first; it may only share its window with what comes next)."""
     client.flush()
-    # viser 1.1's message buffer keeps a per-connection cursor of the last message its
-    # window loop took; where a viser version lacks it, a short sleep lets the loop run.
-    buffer = getattr(getattr(client, "_websock_connection", None), "get_message_buffer", None)
-    buffer = buffer() if buffer is not None else None
-    cursors = getattr(buffer, "generator_cursors", None)
-    if cursors is None or not hasattr(buffer, "message_counter"):
-        time.sleep(min(timeout_s, 0.005))
+    if loop is None or not loop.is_running() or _on_loop(loop):
         return
-    last = buffer.message_counter - 1
-    deadline = time.monotonic() + timeout_s
-    while cursors.get(client.client_id, last) < last and time.monotonic() < deadline:
-        time.sleep(0.001)
+    future = asyncio.run_coroutine_threadsafe(_turns(LOOP_TURNS), loop)
+    try:
+        future.result(timeout_s)
+    except concurrent.futures.TimeoutError:
+        future.cancel()
+
+
+def _on_loop(loop: asyncio.AbstractEventLoop) -> bool:
+    """True when called from the loop's own thread, which must never wait for itself."""
+    try:
+        return asyncio.get_running_loop() is loop
+    except RuntimeError:
+        return False

@@ -11,12 +11,14 @@ from dataclasses import dataclass
 
 import viser
 
+from app.ui.actions import Action
+
 CAMERA_KEYS = frozenset("WASDQE") | {"arrowup", "arrowdown", "arrowleft", "arrowright"}
 
 
 @dataclass(frozen=True)
 class Hotkey:
-    action: str  # the name of the session method it calls
+    action: Action
     key: str
     label: str
     modifier: str | None = None
@@ -30,29 +32,29 @@ class Hotkey:
 
 
 HOTKEYS: tuple[Hotkey, ...] = (
-    Hotkey("next_image", "N", "Next image"),
-    Hotkey("previous_image", "P", "Previous image"),
-    Hotkey("done", "N", "Done: mark reviewed, then next", "shift"),
-    Hotkey("accept", "Y", "Accept the selection (every task)"),
-    Hotkey("accept_task", "Y", "Accept the selection for the task in view", "shift"),
-    Hotkey("reject", "X", "Reject the selection (every task)"),
-    Hotkey("reject_task", "X", "Reject the selection for the task in view", "shift"),
-    *(Hotkey("set_class_number", str(n), f"Class {n} of the task in view", argument=n)
+    Hotkey(Action.NEXT_IMAGE, "N", "Next image"),
+    Hotkey(Action.PREVIOUS_IMAGE, "P", "Previous image"),
+    Hotkey(Action.DONE, "N", "Done: mark reviewed, then next", "shift"),
+    Hotkey(Action.ACCEPT, "Y", "Accept the selection (every task)"),
+    Hotkey(Action.ACCEPT_TASK, "Y", "Accept the selection for the task in view", "shift"),
+    Hotkey(Action.REJECT, "X", "Reject the selection (every task)"),
+    Hotkey(Action.REJECT_TASK, "X", "Reject the selection for the task in view", "shift"),
+    *(Hotkey(Action.SET_CLASS_NUMBER, str(n), f"Class {n} of the task in view", argument=n)
       for n in range(1, 10)),
-    Hotkey("delete", "delete", "Delete the selected vertex, else the shape"),
-    Hotkey("delete", "backspace", "Delete the selected vertex, else the shape"),
-    Hotkey("start_drawing", "C", "Draw a new polygon (click its points)"),
-    Hotkey("box_to_mask", "B", "Box to mask: two drawn points are box corners; GrabCut outlines"),
-    Hotkey("finish_drawing", "enter", "Close the polygon being drawn"),
-    Hotkey("cancel", "escape", "Cancel drawing / clear the selection"),
-    Hotkey("undo", "Z", "Undo my last edit"),
-    Hotkey("redo", "Z", "Redo", "shift"),
-    Hotkey("cycle_task", "T", "Cycle the task in view (state, layer, parts, all)"),
-    Hotkey("bring_to_top", "pageup", "Bring the selected garment to the top of the pile"),
-    Hotkey("send_down", "pagedown", "Send the selected garment one down"),
-    Hotkey("toggle_overlay", "O", "Show or hide the overlay"),
-    Hotkey("fit_view", "F", "Fit the image in the view"),
-    Hotkey("show_help", "H", "This help"),
+    Hotkey(Action.DELETE, "delete", "Delete the selected vertex, else the shape"),
+    Hotkey(Action.DELETE, "backspace", "Delete the selected vertex, else the shape"),
+    Hotkey(Action.START_DRAWING, "C", "Draw a new polygon (click its points)"),
+    Hotkey(Action.BOX_TO_MASK, "B", "Box to mask: two drawn points are box corners; GrabCut outlines"),
+    Hotkey(Action.FINISH_DRAWING, "enter", "Close the polygon being drawn"),
+    Hotkey(Action.CANCEL, "escape", "Cancel drawing / clear the selection"),
+    Hotkey(Action.UNDO, "Z", "Undo my last edit"),
+    Hotkey(Action.REDO, "Z", "Redo", "shift"),
+    Hotkey(Action.CYCLE_TASK, "T", "Cycle the task in view (state, layer, parts, all)"),
+    Hotkey(Action.BRING_TO_TOP, "pageup", "Bring the selected garment to the top of the pile"),
+    Hotkey(Action.SEND_DOWN, "pagedown", "Send the selected garment one down"),
+    Hotkey(Action.TOGGLE_OVERLAY, "O", "Show or hide the overlay"),
+    Hotkey(Action.FIT_VIEW, "F", "Fit the image in the view"),
+    Hotkey(Action.SHOW_HELP, "H", "This help"),
 )
 
 assert not any(h.key in CAMERA_KEYS for h in HOTKEYS), "a hotkey would move the camera"
@@ -76,7 +78,7 @@ def register_hotkeys(gui: viser.GuiApi, dispatch: Callable[[Hotkey], None]) -> l
 def help_markdown() -> str:
     rows, seen = [], set()
     for hotkey in HOTKEYS:
-        if hotkey.action == "set_class_number":
+        if hotkey.action == Action.SET_CLASS_NUMBER:
             if "class" not in seen:
                 rows.append("| 1 … 9 | Set the class (of the task in view) |")
                 seen.add("class")

@@ -14,10 +14,15 @@ from dataclasses import dataclass
 
 import viser
 
+from app.ui.actions import Action
 from app.ui.text import as_text
 from app.ui.views import FindingView, ImageView, ShapeView
 
 NO_SELECTION = "_Click a shape to select it._"
+REVIEW_BUTTONS = {"Accept": Action.ACCEPT, "Reject": Action.REJECT,
+                  "Accept task": Action.ACCEPT_TASK, "Reject task": Action.REJECT_TASK}
+PILE_BUTTONS = {"Bring to top": Action.BRING_TO_TOP, "Send down": Action.SEND_DOWN,
+                "Delete": Action.DELETE_SHAPE}
 
 
 @dataclass
@@ -52,7 +57,7 @@ class InstancePanel:
     def __init__(self, gui: viser.GuiApi, task_classes: dict[str, Sequence[str]],
                  shape_tasks: dict[str, Sequence[str]], act: Callable[..., None]) -> None:
         """``shape_tasks``: owning task -> the tasks that label its shapes (state -> state,
-        layer). ``act(name, *args)`` runs a session action."""
+        layer). ``act(action, *args)`` runs a session action."""
         self.gui = gui
         self.task_classes = task_classes
         self.shape_tasks = shape_tasks
@@ -64,16 +69,14 @@ class InstancePanel:
                 dropdown = gui.add_dropdown(task, list(classes), visible=False)
                 dropdown.on_update(self._relabelled(task))
                 self.dropdowns[task] = dropdown
-            self.review = gui.add_button_group(
-                "Review", ["Accept", "Reject", "Accept task", "Reject task"], visible=False)
+            self.review = gui.add_button_group("Review", list(REVIEW_BUTTONS), visible=False)
             self.review.on_click(self._reviewed)
-            self.pile = gui.add_button_group(
-                "Pile", ["Bring to top", "Send down", "Delete"], visible=False)
+            self.pile = gui.add_button_group("Pile", list(PILE_BUTTONS), visible=False)
             self.pile.on_click(self._piled)
         with gui.add_folder("Image review"):
             self.threshold = gui.add_slider("Min score", 0.0, 1.0, 0.05, 0.5)
             gui.add_button("Accept all above min score").on_click(
-                lambda _e: self._act("accept_above", float(self.threshold.value)))
+                lambda _e: self._act(Action.ACCEPT_ABOVE, float(self.threshold.value)))
             self.findings_note = gui.add_markdown("")
             self.findings_folder = gui.add_folder(None)
             self._finding_buttons: list = []
@@ -97,17 +100,14 @@ class InstancePanel:
     def _relabelled(self, task: str):
         def on_update(event: viser.GuiEvent) -> None:
             if event.client is not None:
-                self._act("relabel", task, self.dropdowns[task].value)
+                self._act(Action.RELABEL, task, self.dropdowns[task].value)
         return on_update
 
     def _reviewed(self, event: viser.GuiEvent) -> None:
-        action = {"Accept": "accept", "Reject": "reject", "Accept task": "accept_task",
-                  "Reject task": "reject_task"}[event.target.value]
-        self._act(action)
+        self._act(REVIEW_BUTTONS[event.target.value])
 
     def _piled(self, event: viser.GuiEvent) -> None:
-        self._act({"Bring to top": "bring_to_top", "Send down": "send_down",
-                   "Delete": "delete_shape"}[event.target.value])
+        self._act(PILE_BUTTONS[event.target.value])
 
     def _draft_kind_changed(self, _event) -> None:
         part = self.draft_kind.value == "part"
@@ -148,7 +148,7 @@ class InstancePanel:
             ids = ", ".join(f"#{i}" for i in finding.shape_ids)
             with self.findings_folder:
                 button = self.gui.add_button(f"{finding.kind}: {ids}", hint=finding.message)
-            button.on_click(lambda _e, i=index: self._act("select_finding", i))
+            button.on_click(lambda _e, i=index: self._act(Action.SELECT_FINDING, i))
             self._finding_buttons.append(button)
 
     def show_draft(self, drawing: bool, points: int, garments: Sequence[ShapeView]) -> None:

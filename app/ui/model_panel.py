@@ -13,6 +13,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from app.ui.actions import Action
 from app.ui.text import as_text
 from labeller import versions
 from labeller.workspace import Workspace
@@ -116,9 +117,9 @@ class ModelPanel:
         with gui.add_folder("Model", expand_by_default=False) as self.folder:
             self.summary = gui.add_markdown(summary_markdown(ModelSummary(None)))
             self.preannotate = gui.add_button("Pre-annotate queue")
-            self.preannotate.on_click(lambda _e: act("preannotate"))
+            self.preannotate.on_click(lambda _e: act(Action.PREANNOTATE))
             self.retrain = gui.add_button("Retrain now")
-            self.retrain.on_click(lambda _e: act("retrain"))
+            self.retrain.on_click(lambda _e: act(Action.RETRAIN))
             self.bar = gui.add_progress_bar(0.0)
             self.status = gui.add_markdown("Idle.")
             self.plot_folder = gui.add_folder(None)

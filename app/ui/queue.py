@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
 
 import viser
 
+from app.ui.actions import Action
 from app.ui.text import as_text
-from app.ui.views import ImageView
+from app.ui.views import ImageView, Notice
 from labeller import locks, queue
 from labeller.queue import MODES
+from labeller.workspace import Workspace
 from model.errors import TeelabError
-
-if TYPE_CHECKING:
-    from app.ui.session import AnnotatorSession
 
 
 def progress_markdown(progress: Mapping[str, tuple[int, int]]) -> str:
@@ -36,6 +35,10 @@ def image_markdown(view: ImageView | None, position: str = "") -> str:
             f"{len(view.shapes)} shapes")
 
 
+MOVE_BUTTONS = {"Prev (P)": Action.PREVIOUS_IMAGE, "Next (N)": Action.NEXT_IMAGE,
+                "Done (Shift+N)": Action.DONE}
+
+
 class QueuePanel:
     """Mode, next / previous / done, go-to, and reviewed-of-total by split."""
 
@@ -43,13 +46,13 @@ class QueuePanel:
         with gui.add_folder("Queue"):
             self.image = gui.add_markdown(image_markdown(None))
             self.mode = gui.add_dropdown("Mode", list(MODES), initial_value=mode)
-            self.mode.on_update(lambda e: e.client is not None and act("set_mode", self.mode.value))
-            self.moves = gui.add_button_group("Move", ["Prev (P)", "Next (N)", "Done (Shift+N)"])
-            self.moves.on_click(lambda e: act({"Prev (P)": "previous_image",
-                                               "Next (N)": "next_image",
-                                               "Done (Shift+N)": "done"}[e.target.value]))
+            self.mode.on_update(
+                lambda e: e.client is not None and act(Action.SET_MODE, self.mode.value))
+            self.moves = gui.add_button_group("Move", list(MOVE_BUTTONS))
+            self.moves.on_click(lambda e: act(MOVE_BUTTONS[e.target.value]))
             self.goto = gui.add_text("Go to image", "", hint="file name or image id")
-            gui.add_button("Open").on_click(lambda _e: act("open_image", self.goto.value.strip()))
+            gui.add_button("Open").on_click(
+                lambda _e: act(Action.OPEN_IMAGE, self.goto.value.strip()))
             self.bar = gui.add_progress_bar(0.0)
             self.progress = gui.add_markdown(progress_markdown({}))
 
@@ -63,85 +66,84 @@ class QueuePanel:
         self.bar.value = 100.0 * done / total if total else 0.0
 
 
+@dataclass(frozen=True)
+class Move:
+    """What a step through the queue asks the screen to show: an image (already held for
+    the annotator), or the empty queue, or nothing new; notices to show either way."""
+
+    image_id: int | None = None
+    empty: bool = False
+    notices: tuple[Notice, ...] = ()
+    mode: str | None = None  # the queue mode the walker switched to, for the dropdown
+
+
 class QueueWalker:
     """Where one annotator is: the queue mode, and the images seen, for "previous".
-    Every image it shows is held for the annotator first (the store's lock)."""
+    Every image it hands out is held for the annotator first (the store's lock). It only
+    keeps state and returns :class:`Move`; the session shows it."""
 
-    def __init__(self, session: AnnotatorSession, mode: str = "label") -> None:
-        self.session = session
+    def __init__(self, ws: Workspace, user: str, mode: str = "label") -> None:
+        self.ws, self.user = ws, user
         self.mode = mode
         self.history: list[int] = []
         self.position = -1
 
-    @property
-    def _current(self) -> list[int]:
-        view = self.session.view
-        return [view.image_id] if view is not None else []
-
-    def first(self) -> None:
+    def first(self) -> Move:
         """Starts in the label queue; where nothing is left to label, in the next mode
         that has an image, and says so."""
-        s = self.session
         for mode in (self.mode, *(m for m in MODES if m != self.mode)):
-            image_id = queue.next_image(s.ws, s.user, mode)
+            image_id = queue.next_image(self.ws, self.user, mode)
             if image_id is not None:
-                if mode != self.mode:
-                    s.notify(f"Nothing in the {self.mode} queue", f"Showing the {mode} queue.")
-                    self.mode = s.queue_panel.mode.value = mode
-                self.go_to(image_id)
-                return
-        self._show_empty()
+                if mode == self.mode:
+                    return self._go_to(image_id)
+                notice = Notice(f"Nothing in the {self.mode} queue", f"Showing the {mode} queue.")
+                self.mode = mode
+                return replace(self._go_to(image_id), mode=mode, notices=(notice,))
+        return Move(empty=True)
 
-    def next(self, mode: str | None = None, skip: list[int] | None = None) -> bool:
-        """Shows the next image of the queue (skipping the one on screen); False if none."""
-        s = self.session
+    def next(self, on_screen: int | None, mode: str | None = None,
+             skip: list[int] | None = None) -> Move:
+        """The next image of the queue, skipping ``on_screen`` (unless ``skip`` says what
+        to skip); where there is none, the empty queue or nothing new."""
         mode = mode or self.mode
-        image_id = queue.next_image(s.ws, s.user, mode,
-                                    skip=self._current if skip is None else skip)
+        if skip is None:
+            skip = [] if on_screen is None else [on_screen]
+        image_id = queue.next_image(self.ws, self.user, mode, skip=skip)
         if image_id is None:
-            if s.view is None:
-                self._show_empty()
-            s.notify("Queue empty", f"No more images in the {mode} queue.")
-            return False
-        self.go_to(image_id)
-        return True
+            return Move(empty=on_screen is None, notices=(
+                Notice("Queue empty", f"No more images in the {mode} queue."),))
+        return self._go_to(image_id)
 
-    def go_to(self, image_id: int) -> None:
+    def _go_to(self, image_id: int) -> Move:
         del self.history[self.position + 1:]
         self.history.append(image_id)
         self.position = len(self.history) - 1
-        self.session.show(image_id)
+        return Move(image_id=image_id)
 
-    def previous(self) -> None:
-        s = self.session
+    def previous(self) -> Move:
         if self.position <= 0:
-            s.notify("At the start", "No earlier image in this session.")
-            return
+            return Move(notices=(Notice("At the start", "No earlier image in this session."),))
         image_id = self.history[self.position - 1]
-        locks.lock_image(s.ws, s.user, image_id)
+        locks.lock_image(self.ws, self.user, image_id)
         self.position -= 1
-        s.show(image_id)
+        return Move(image_id=image_id)
 
-    def open(self, text: str) -> None:
+    def open(self, text: str, on_screen: int | None) -> Move:
         """Opens an image by id; one another annotator holds is refused, and the next one
         in the queue comes instead."""
-        s = self.session
         if not text.strip().lstrip("#").isdigit():
             raise TeelabError("give the image id (the number after 'image #')")
         image_id = int(text.strip().lstrip("#"))
         try:
-            locks.lock_image(s.ws, s.user, image_id)
+            locks.lock_image(self.ws, self.user, image_id)
         except locks.ImageHeldError as exc:
-            s.notify("Image held", f"{exc}. You get the next one instead.", "yellow")
-            self.next(skip=[image_id, *self._current])
-            return
-        self.go_to(image_id)
+            held = Notice("Image held", f"{exc}. You get the next one instead.", "yellow")
+            skip = [image_id] + ([] if on_screen is None else [on_screen])
+            move = self.next(on_screen, skip=skip)
+            return replace(move, notices=(held, *move.notices))
+        return self._go_to(image_id)
 
-    def set_mode(self, mode: str) -> None:
+    def set_mode(self, mode: str, on_screen: int | None) -> Move:
         """Switches queue; the image on screen stays eligible (it is held by this user)."""
         self.mode = mode
-        self.next(mode, skip=[])
-
-    def _show_empty(self) -> None:
-        self.session.queue_panel.show_image(None)
-        self.session.queue_panel.show_progress(self.session.hub.progress())
+        return self.next(on_screen, mode, skip=[])

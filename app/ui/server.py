@@ -9,6 +9,7 @@ lock, because plain ``def`` callbacks run in viser's thread pool.
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import viser
 
 from app import retrain
 from app.ui import auth
-from app.ui.export_panel import result_markdown
+from app.ui.actions import Action
 from app.ui.model_panel import (
     ModelSummary,
     model_summary,
@@ -25,7 +26,8 @@ from app.ui.model_panel import (
 from app.ui.session import AnnotatorSession
 from app.ui.store_views import PixelCache, TaskLayout
 from app.ui.text import as_text
-from labeller import exporter, locks, queue, versions
+from app.ui.views import Notice
+from labeller import locks, queue, versions
 from labeller.preannotate import preannotate as preannotate_queue
 from labeller.workspace import Workspace
 from model.errors import TeelabError
@@ -52,7 +54,6 @@ def run_status_line(run: retrain.RunInfo) -> str:
     if progress.get("eta_s") is not None:
         parts.append(f"ETA {progress['eta_s'] / 60:.0f} min")
     return ", ".join(parts)
-EXPORTS = "exports"
 
 
 MIN_TOKEN_CHARS = 16
@@ -74,8 +75,10 @@ def check_bind(host: str, token: str | None) -> None:
 class Hub:
     """What every client shares. ``lock`` guards ``sessions``."""
 
-    def __init__(self, ws: Workspace, token: str | None) -> None:
+    def __init__(self, ws: Workspace, token: str | None,
+                 event_loop: asyncio.AbstractEventLoop | None = None) -> None:
         self.ws, self.token = ws, token
+        self.event_loop = event_loop  # viser's, where sessions wait for a message window
         self.layout = TaskLayout.of(ws)
         self.pixels = PixelCache(ws)
         self.lock = threading.Lock()
@@ -149,25 +152,7 @@ class Hub:
         counts = ", ".join(f"{n} {task}" for task, n in sorted(report.proposals.items()))
         panel.set_status(f"Pre-annotated {report.stored} images ({counts or 'no proposals'}); "
                          f"{report.unchanged} already had {version}'s proposals.", 100.0)
-        session.act("reload_image")
-
-    def retrain(self, session: AnnotatorSession) -> None:
-        """Starts a retrain run in its own process; the UI only watches its row."""
-        panel = session.model_panel
-        reason = model_unusable(self.ws, versions.active_model_version(self.ws))
-        if reason:
-            panel.set_status(f"Retrain cannot start: {reason}.", 0.0)
-            return
-        try:
-            run = retrain.request_retrain(self.ws, session.user, reason=f"button ({session.user})")
-        except retrain.RetrainBusy as busy:
-            panel.set_status(f"A retrain run is already going (run {busy.run.id}, "
-                             f"{busy.run.status}).")
-            return
-        except TeelabError as exc:
-            panel.set_status(f"Retrain cannot start: {exc}", 0.0)
-            return
-        panel.set_status(f"Retrain run {run.id} started.", 0.0)
+        session.act(Action.RELOAD_IMAGE)
 
     def show_run_progress(self) -> None:
         """Puts the newest run's progress on every model panel (called every few seconds)."""
@@ -191,15 +176,7 @@ class Hub:
             session.model_panel.set_status(text, 100.0 * run.fraction)
             session.model_panel.show(summary)
             if run.status in ("finished", "failed"):
-                session.notify(f"Retrain run {run.id} {run.status}", text, color)
-
-    def export(self, session: AnnotatorSession, name: str, fmt: str, reviewed_only: bool) -> None:
-        """Writes ``WORKSPACE/exports/<name>``; the browser names the export, not a path."""
-        where = self.ws.path / EXPORTS / name
-        session.export_panel.show_result(f"Exporting to {as_text(where)} …")
-        session.client.flush()
-        report = exporter.export_store(self.ws, where, fmt, reviewed_only=reviewed_only)
-        session.export_panel.show_result(result_markdown(str(where), report.to_json()))
+                session.notify(Notice(f"Retrain run {run.id} {run.status}", text, color))
 
 
 def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str | None,
@@ -207,8 +184,8 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
     """Runs the UI until ``stop`` is set (or forever)."""
     check_bind(host, token)
     ws = Workspace.open_or_create(workspace, db_url)
-    hub = Hub(ws, token)
     server = viser.ViserServer(host=host, port=port, verbose=False)
+    hub = Hub(ws, token, server.get_event_loop())
     server.gui.configure_theme(titlebar_content=None, control_layout="fixed",
                                control_width="large", show_share_button=False)
     # Image rows run along +y; with -y up, the camera at -z shows them top to bottom.

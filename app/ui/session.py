@@ -1,11 +1,15 @@
-"""One annotator in one browser tab: the image on screen, the selection, draw mode, and
-every action a click, a button or a hotkey asks for.
+"""One annotator in one browser tab: builds its panels, and runs every action a click, a
+button or a hotkey asks for.
 
-Actions run in viser's thread pool; ``act`` serialises them per client with a lock and
-turns refusals from the store (a stale edit, an image someone else holds, bad input)
-into a notification. Each change goes through ``labeller.edits`` with the image version
-on screen; afterwards the image is read back from the store, so the screen shows what
-was stored.
+Panels and hotkeys name an :class:`~app.ui.actions.Action`; :attr:`AnnotatorSession.actions`
+maps each one to the bound method that does it, a table a linter follows. Actions run in
+viser's thread pool; ``act`` serialises them per client with a lock and turns refusals
+from the store (a stale edit, an image someone else holds, bad input) into a
+notification.
+
+The pieces it wires are plain: :class:`~app.ui.screen.Screen` shows, the
+:class:`~app.ui.queue.QueueWalker` says which image comes next, and
+:class:`~app.ui.shape_actions.ShapeActions` changes the image through ``labeller.edits``.
 """
 
 from __future__ import annotations
@@ -15,28 +19,25 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from functools import partial
 
-import numpy as np
 import viser
 
-from app.ui import auth, store_views
+from app.ui import auth, panel_actions
+from app.ui.actions import Action
 from app.ui.canvas import Canvas
-from app.ui.drawing import DrawMode, flat_ring, nearest_on_edges
 from app.ui.export_panel import ExportPanel
-from app.ui.flush import send_apart
 from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
-from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
 from app.ui.model_panel import ModelPanel
-from app.ui.queue import QueuePanel, QueueWalker
-from app.ui.text import as_text
-from app.ui.views import ALL_TASKS, ImageView, ShapeView
+from app.ui.queue import Move, QueuePanel, QueueWalker
+from app.ui.screen import Screen
+from app.ui.shape_actions import ShapeActions
+from app.ui.views import ALL_TASKS, Notice
 from labeller import edits, locks
-from labeller.workspace import Workspace
 from model.errors import TeelabError
 
 TRACE = bool(os.environ.get("TEELAB_UI_TRACE"))  # print each action's server time
-EDGE_REACH_PX = 12.0  # screen-ish distance within which a shift+click adds a vertex
 
 # The first screen's one line on what to do (a constant: nothing from the store in it).
 FIRST_STEPS = ("Click a garment to select it, press **Y** to accept its proposal, **N** for "
@@ -46,390 +47,186 @@ FIRST_STEPS = ("Click a garment to select it, press **Y** to accept its proposal
 class AnnotatorSession:
     def __init__(self, hub, client: viser.ClientHandle, user: str) -> None:
         self.hub, self.client, self.user = hub, client, user
-        self.ws: Workspace = hub.ws
-        self.layout: store_views.TaskLayout = hub.layout
         self.lock = threading.RLock()
-        self.view: ImageView | None = None
-        self.task = self.layout.view_tasks[0]
-        self.selected: int | None = None
-        self.vertex: int | None = None
-        self.draw = DrawMode(self)
-        self.walker = QueueWalker(self)
-        self._id_map = None
-        self._pickable: list[ShapeView] = []
+        self.walker = QueueWalker(hub.ws, user)
+        self.screen: Screen | None = None
+        self.actions: dict[Action, Callable[..., None]] = {}
 
     # -- set-up --------------------------------------------------------------------------
     def build(self) -> None:
-        gui = self.client.gui
-        self.header = gui.add_markdown(self._header())
+        hub, gui = self.hub, self.client.gui
+        header = gui.add_markdown("")
         gui.add_markdown(FIRST_STEPS)
         gui.add_button("Not you? Switch annotator", color="gray").on_click(
-            lambda _e: self.act("switch_annotator"))
-        self.queue_panel = QueuePanel(gui, self.act, self.walker.mode)
-        self.instances = InstancePanel(gui, self.layout.classes, self.layout.shape_tasks,
-                                       self.act)
+            lambda _e: self.act(Action.SWITCH_ANNOTATOR))
+        queue_panel = QueuePanel(gui, self.act, self.walker.mode)
+        instances = InstancePanel(gui, hub.layout.classes, hub.layout.shape_tasks, self.act)
         self.model_panel = ModelPanel(gui, self.act)
-        self.model_panel.show(self.hub.model_summary())
+        self.model_panel.show(hub.model_summary())
         self.export_panel = ExportPanel(gui, self.act)
-        self.canvas = Canvas(self.client, self._clicked, self._vertex_moved)
+        canvas = Canvas(self.client, partial(self.act, Action.CLICK),
+                        partial(self.act, Action.MOVE_VERTEX))
+        self.screen = Screen(ws=hub.ws, layout=hub.layout, pixels=hub.pixels,
+                             client=self.client, user=self.user, canvas=canvas,
+                             instances=instances, queue_panel=queue_panel, header=header,
+                             progress=hub.progress, event_loop=hub.event_loop)
+        header.content = self.screen.header_text()
+        self.shapes = ShapeActions(screen=self.screen, ws=hub.ws, user=self.user)
+        self.actions = self._action_table()
         self.commands = register_hotkeys(gui, self._hotkey)
-        self.act("first_image")
+        self.act(Action.FIRST_IMAGE)
 
-    def _header(self) -> str:
-        return f"annotator **{as_text(self.user)}** · view: **{as_text(self.task)}** (T) · help: H"
+    def _action_table(self) -> dict[Action, Callable[..., None]]:
+        walker, screen, shapes = self.walker, self.screen, self.shapes
+        table = {
+            Action.FIRST_IMAGE: lambda: self._go(walker.first()),
+            Action.NEXT_IMAGE: lambda: self._go(walker.next(screen.image_id)),
+            Action.PREVIOUS_IMAGE: lambda: self._go(walker.previous()),
+            Action.OPEN_IMAGE: lambda text: self._go(walker.open(text, screen.image_id)),
+            Action.SET_MODE: lambda mode: self._go(walker.set_mode(mode, screen.image_id)),
+            Action.DONE: self.done,
+            Action.RELOAD_IMAGE: screen.reload,
+            Action.RELABEL: shapes.relabel,
+            Action.SET_CLASS_NUMBER: shapes.set_class_number,
+            Action.ACCEPT: shapes.accept,
+            Action.ACCEPT_TASK: shapes.accept_task,
+            Action.REJECT: shapes.reject,
+            Action.REJECT_TASK: shapes.reject_task,
+            Action.ACCEPT_ABOVE: shapes.accept_above,
+            Action.SELECT_FINDING: self.select_finding,
+            Action.DELETE: shapes.delete,
+            Action.DELETE_SHAPE: shapes.delete_shape,
+            Action.BRING_TO_TOP: shapes.bring_to_top,
+            Action.SEND_DOWN: shapes.send_down,
+            Action.CLICK: self.click,
+            Action.MOVE_VERTEX: shapes.move_vertex,
+            Action.START_DRAWING: shapes.start_drawing,
+            Action.BOX_TO_MASK: shapes.box_to_mask,
+            Action.FINISH_DRAWING: shapes.finish_drawing,
+            Action.CANCEL: self.cancel,
+            Action.UNDO: partial(shapes.replay, edits.undo, "undo"),
+            Action.REDO: partial(shapes.replay, edits.redo, "redo"),
+            Action.CYCLE_TASK: self.cycle_task,
+            Action.TOGGLE_OVERLAY: screen.canvas.toggle_overlay,
+            Action.FIT_VIEW: screen.canvas.fit,
+            Action.SHOW_HELP: partial(show_help, self.client),
+            Action.SWITCH_ANNOTATOR: self.switch_annotator,
+            Action.PREANNOTATE: partial(self.hub.preannotate, self),
+            Action.RETRAIN: partial(panel_actions.retrain_now, self.hub.ws, self.user,
+                                    self.model_panel),
+            Action.EXPORT: partial(panel_actions.export_store, self.hub.ws, self.client,
+                                   self.export_panel),
+        }
+        missing = set(Action) - set(table)
+        assert not missing, f"actions without a handler: {sorted(missing)}"
+        return table
 
     # -- dispatch ------------------------------------------------------------------------
-    def act(self, name: str, *args) -> None:
-        """Runs action ``name``; a refusal becomes a notification, never a lost edit."""
-        if name.startswith("_"):
-            raise ValueError(f"not an action: {name}")
+    def act(self, action: Action, *args) -> None:
+        """Runs ``action``; a refusal becomes a notification, never a lost edit."""
         with self.lock:
             start = time.perf_counter()
             try:
-                getattr(self, name)(*args)
+                self.actions[action](*args)
             except locks.StaleEditError as exc:
-                self.notify("Someone else changed this image", f"{exc}. Reloaded.", "yellow")
-                self._reload()
+                self.notify(Notice("Someone else changed this image", f"{exc}. Reloaded.",
+                                   "yellow"))
+                self.screen.reload()
             except locks.ImageHeldError as exc:
-                self.notify("Image held", str(exc), "yellow")
+                self.notify(Notice("Image held", str(exc), "yellow"))
             except TeelabError as exc:
-                self.notify("Not done", str(exc), "red")
+                self.notify(Notice("Not done", str(exc), "red"))
             except Exception as exc:  # a bug: say so, keep the session alive
                 traceback.print_exc()
-                self.notify("Internal error", repr(exc), "red")
+                self.notify(Notice("Internal error", repr(exc), "red"))
             finally:
                 if TRACE:
-                    print(f"teelab-ui: {self.user} {name} {1000 * (time.perf_counter() - start):.1f} ms",
-                          flush=True)
+                    print(f"teelab-ui: {self.user} {action.value} "
+                          f"{1000 * (time.perf_counter() - start):.1f} ms", flush=True)
 
     def _hotkey(self, hotkey: Hotkey) -> None:
         args = () if hotkey.argument is None else (hotkey.argument,)
         self.act(hotkey.action, *args)
 
-    def notify(self, title: str, body: str, color: str = "blue") -> None:
-        self.client.add_notification(title, body, color=color, auto_close_seconds=6.0)
-
-    # -- showing -------------------------------------------------------------------------
-    def show(self, image_id: int) -> None:
-        """Puts image ``image_id`` on screen (already held for this user)."""
-        self.view = store_views.image_view(self.ws, self.layout, self.hub.pixels, image_id)
-        self.selected, self.vertex = None, None
-        self.draw.active, self.draw.points = False, []
-        self.queue_panel.show_progress(self.hub.progress())
-        self._redraw(new_image=True)
-
-    def reload_image(self) -> None:
-        self._reload()
-
-    def _reload(self) -> None:
-        """Reads the image on screen again, keeping the selection where it still exists."""
-        if self.view is None:
-            return
-        selected = self.selected
-        self.view = store_views.image_view(self.ws, self.layout, self.hub.pixels,
-                                           self.view.image_id)
-        self.selected = selected if self.view.shape(selected) is not None else None
-        self._redraw()
-
-    def _redraw(self, new_image: bool = False) -> None:
-        """Shows ``self.view``: the panels first, in a message window of their own (see
-        app/ui/flush.py), then every scene change in one window, so that the browser
-        applies the photo, the overlay and the selection in the same frame."""
-        view = self.view
-        if view is None:
-            return
-        self._pickable = view.shapes_for(self.task)
-        display = self.canvas.display_for(view)
-        self._id_map = render_id_map(self._pickable, display)
-        overlay = render_overlay(self._pickable, self.task, self.layout.classes,
-                                 *overlay_frame(display, self._id_map))
-        self.instances.show(view, self.selected_shape)
-        self.queue_panel.show_image(view, f"· image #{view.image_id}")
-        self.header.content = self._header()
-        send_apart(self.client)
-        with self.client.atomic():
-            if new_image:
-                self.canvas.show_image(view)
-            self.canvas.set_overlay(overlay)
-            self._show_selection()
-
-    def _show_selection(self) -> None:
-        shape = self.selected_shape
-        if shape is None:
-            self.vertex = None
-        self.canvas.show_selection(shape, self.vertex)
+    def notify(self, notice: Notice) -> None:
+        self.screen.notify(notice)
 
     @property
-    def selected_shape(self) -> ShapeView | None:
-        return self.view.shape(self.selected) if self.view is not None else None
-
-    def _need_selection(self) -> ShapeView:
-        shape = self.selected_shape
-        if shape is None:
-            raise TeelabError("select a shape first (click it)")
-        return shape
-
-    def _task_for(self, shape: ShapeView) -> str:
-        """The task an action on ``shape`` means: the task in view, or the shape's own."""
-        tasks = self.layout.shape_tasks.get(shape.task, ())
-        return self.task if self.task in tasks else shape.task
+    def view(self):
+        """The image on screen (the hub renews its lock while the tab stays)."""
+        return self.screen.view if self.screen is not None else None
 
     # -- the queue -----------------------------------------------------------------------
-    def first_image(self) -> None:
-        self.walker.first()
-
-    def next_image(self) -> None:
-        self.walker.next()
-
-    def previous_image(self) -> None:
-        self.walker.previous()
-
-    def open_image(self, text: str) -> None:
-        self.walker.open(text)
-
-    def set_mode(self, mode: str) -> None:
-        self.walker.set_mode(mode)
+    def _go(self, move: Move) -> None:
+        """Shows what a queue step says: its notices, its mode, its image or the empty queue."""
+        for notice in move.notices:
+            self.notify(notice)
+        if move.mode is not None:
+            self.screen.queue_panel.mode.value = move.mode
+        if move.image_id is not None:
+            self.screen.show(move.image_id)
+        elif move.empty:
+            self.screen.show_empty()
 
     def done(self) -> None:
-        view = self._need_view()
-        edits.mark_reviewed(self.ws, self.user, view.image_id, view.version)
-        self.next_image()
+        self.shapes.mark_done()
+        self._go(self.walker.next(self.screen.image_id))
 
-    def _need_view(self) -> ImageView:
-        if self.view is None:
-            raise TeelabError("no image on screen")
-        return self.view
-
-    # -- edits ---------------------------------------------------------------------------
-    def _edit(self, operation: Callable, *args, **kwargs) -> edits.EditResult:
-        view = self._need_view()
-        result = operation(self.ws, self.user, view.image_id, view.version, *args, **kwargs)
-        self._reload()
-        return result
-
-    def relabel(self, task: str, class_name: str) -> None:
-        shape = self._need_selection()
-        label = shape.label(task)
-        if label is not None and label.class_name == class_name and not label.is_proposal:
-            return
-        self._edit(edits.relabel, shape.shape_id, task, class_name)
-
-    def set_class_number(self, number: int) -> None:
-        if self.draw.active:
-            task = self.draw.task()
-            classes = self.layout.classes[task]
-            if number <= len(classes):
-                self.instances.set_draft_class(task, classes[number - 1])
-            return
-        shape = self._need_selection()
-        task = self._task_for(shape)
-        classes = self.layout.classes[task]
-        if number > len(classes):
-            raise TeelabError(f"task {task} has {len(classes)} classes")
-        self.relabel(task, classes[number - 1])
-
-    def accept(self) -> None:
-        self._edit(edits.accept, self._need_selection().shape_id)
-
-    def accept_task(self) -> None:
-        shape = self._need_selection()
-        self._edit(edits.accept, shape.shape_id, task=self._task_for(shape))
-
-    def reject(self) -> None:
-        self._edit(edits.reject, self._need_selection().shape_id)
-        self.selected = None
-        self._redraw()
-
-    def reject_task(self) -> None:
-        shape = self._need_selection()
-        self._edit(edits.reject, shape.shape_id, task=self._task_for(shape))
-
-    def accept_above(self, min_score: float) -> None:
-        """Accepts every proposal on the image, of every task, scoring ``min_score`` or more."""
-        self._edit(edits.accept_all, min_score=min_score)
-
-    def delete(self) -> None:
-        if self.draw.active:
-            self.draw.drop_last()
-            return
-        shape = self._need_selection()
-        ring = shape.polygon
-        if self.vertex is not None and len(ring) > 3:
-            self._replace_ring(shape, np.delete(ring, self.vertex, axis=0))
-            self.vertex = None
-            self._show_selection()
-            return
-        self.delete_shape()
-
-    def delete_shape(self) -> None:
-        self._edit(edits.delete_shape, self._need_selection().shape_id)
-        self.selected = None
-        self._redraw()
-
-    def _replace_ring(self, shape: ShapeView, ring: np.ndarray) -> None:
-        edited = shape.polygon
-        rings = [ring if r is edited else r for r in shape.rings]
-        polygon = [flat_ring(r) for r in rings]
-        self._edit(edits.replace_polygon, shape.shape_id, polygon)
-
-    def bring_to_top(self) -> None:
-        self._reorder(lambda order, i: [order[i]] + order[:i] + order[i + 1:])
-
-    def send_down(self) -> None:
-        def down(order: list[int], i: int) -> list[int]:
-            if i + 1 < len(order):
-                order[i], order[i + 1] = order[i + 1], order[i]
-            return order
-        self._reorder(down)
-
-    def _reorder(self, move: Callable[[list[int], int], list[int]]) -> None:
-        shape = self._need_selection()
-        view = self._need_view()
-        garments = sorted((s for s in view.shapes if s.task == self.layout.garment_task),
-                          key=lambda s: -s.order)
-        order = [s.shape_id for s in garments]
-        if shape.shape_id not in order:
-            raise TeelabError("only garments have a place in the pile")
-        self._edit(edits.set_layer_order, move(order, order.index(shape.shape_id)))
-
-    def undo(self) -> None:
-        self._replay(edits.undo, "undo")
-
-    def redo(self) -> None:
-        self._replay(edits.redo, "redo")
-
-    def _replay(self, operation: Callable, what: str) -> None:
-        result = operation(self.ws, self.user)
-        if result is None:
-            self.notify(f"Nothing to {what}", f"You have no edit to {what}.")
-            return
-        if self.view is not None and result.image_id == self.view.image_id:
-            self._reload()
-        else:
-            self.notify(f"{what.capitalize()} done", f"on image #{result.image_id}")
-
-    # -- selection and the mouse ---------------------------------------------------------
-    def _clicked(self, x: float, y: float, modifier: str | None) -> None:
-        self.act("click", x, y, modifier)
-
+    # -- the mouse and the selection -----------------------------------------------------
     def click(self, x: float, y: float, modifier: str | None) -> None:
-        view = self.view
+        screen = self.screen
+        view = screen.view
         if view is None:
             return
-        if self.draw.active:
-            self.draw.add(x, y)
+        if screen.draw.active:
+            screen.draw.add(x, y, view.width, view.height)
+            screen.show_draft()
             return
-        shape = self.selected_shape
+        shape = screen.selected_shape
         if shape is not None and modifier == "shift":
-            self._insert_vertex(shape, x, y)
+            self.shapes.insert_vertex(shape, x, y)
             return
-        vertex = self.canvas.vertex_near(x, y) if shape is not None else None
+        vertex = screen.canvas.vertex_near(x, y) if shape is not None else None
         if vertex is not None:
-            self.vertex = vertex
-            self._show_selection()
+            screen.vertex = vertex
+            screen.show_selection()
             return
-        hit = pick(self._id_map, self._pickable, self.canvas.display, x, y)
-        self.selected = hit.shape_id if hit is not None else None
-        self.vertex = None
-        # The panel first, in a message window of its own (see app/ui/flush.py).
-        self.instances.show(None, self.selected_shape)
-        send_apart(self.client)
-        self._show_selection()
-
-    def _insert_vertex(self, shape: ShapeView, x: float, y: float) -> None:
-        ring = np.asarray(shape.polygon, dtype=np.float64)
-        edge, point, distance = nearest_on_edges(ring, x, y)
-        if distance > EDGE_REACH_PX / max(self.canvas.display.factor, 1e-6):
-            raise TeelabError("shift+click closer to an edge of the selected shape")
-        self.vertex = edge + 1
-        self._replace_ring(shape, np.insert(ring, edge + 1, point, axis=0))
-
-    def _vertex_moved(self, index: int, x: float, y: float) -> None:
-        self.act("move_vertex", index, x, y)
-
-    def move_vertex(self, index: int, x: float, y: float) -> None:
-        shape = self._need_selection()
-        view = self._need_view()
-        ring = np.asarray(shape.polygon, dtype=np.float64).copy()
-        if not 0 <= index < len(ring):
-            return
-        ring[index] = (np.clip(x, 0, view.width), np.clip(y, 0, view.height))
-        self.vertex = index
-        self._replace_ring(shape, ring)
+        hit = screen.shape_at(x, y)
+        screen.select(hit.shape_id if hit is not None else None)
 
     def select_finding(self, index: int) -> None:
-        view = self._need_view()
+        view = self.screen.need_view()
         if index >= len(view.findings):
             return
         finding = view.findings[index]
-        self.selected = finding.shape_ids[0] if finding.shape_ids else None
-        self.vertex = None
-        self._show_selection()
-        self.instances.show(None, self.selected_shape)
-        self.notify(finding.kind, finding.message)
+        self.screen.select(finding.shape_ids[0] if finding.shape_ids else None)
+        self.notify(Notice(finding.kind, finding.message))
 
     def cancel(self) -> None:
-        if self.draw.active:
-            self.draw.cancel()
+        screen = self.screen
+        if screen.draw.active:
+            screen.draw.cancel()
+            screen.show_draft()
             return
-        self.selected, self.vertex = None, None
-        self._show_selection()
-        self.instances.show(None, None)
+        screen.select(None)
 
-    # -- draw mode -----------------------------------------------------------------------
-    def start_drawing(self) -> None:
-        self._need_view()
-        self.selected, self.vertex = None, None
-        self._show_selection()
-        self.draw.start()
-
-    def cancel_drawing(self) -> None:
-        self.draw.cancel()
-
-    def box_to_mask(self) -> None:
-        if not self.draw.active:
-            raise TeelabError("box to mask works in draw mode: press C, click two corners, press B")
-        self.draw.box_to_mask()
-
-    def finish_drawing(self) -> None:
-        if self.draw.active:
-            self.selected = self.draw.finish()
-            self._reload()
-
-    # -- view ----------------------------------------------------------------------------
+    # -- the view ------------------------------------------------------------------------
     def cycle_task(self) -> None:
-        tasks = [*self.layout.view_tasks, ALL_TASKS]
-        self.task = tasks[(tasks.index(self.task) + 1) % len(tasks)]
-        if self.view is not None and self.selected not in {
-                s.shape_id for s in self.view.shapes_for(self.task)}:
-            self.selected = None
-        self._redraw()
-
-    def toggle_overlay(self) -> None:
-        self.canvas.toggle_overlay()
-
-    def fit_view(self) -> None:
-        self.canvas.fit()
-
-    def show_help(self) -> None:
-        show_help(self.client)
+        screen = self.screen
+        tasks = [*screen.layout.view_tasks, ALL_TASKS]
+        screen.task = tasks[(tasks.index(screen.task) + 1) % len(tasks)]
+        if screen.view is not None and screen.selected not in {
+                s.shape_id for s in screen.view.shapes_for(screen.task)}:
+            screen.selected = None
+        screen.redraw()
 
     def switch_annotator(self) -> None:
         """Forgets the name this browser keeps; the next page load asks again."""
         self.client.local_storage.remove_item(auth.NAME_KEY)
-        self.notify("Signed out", f"Reload the page to sign in as someone else than {self.user}.")
-
-    # -- side panels ---------------------------------------------------------------------
-    def preannotate(self) -> None:
-        self.hub.preannotate(self)
-
-    def retrain(self) -> None:
-        self.hub.retrain(self)
-
-    def export(self, name: str, fmt: str, reviewed_only: bool) -> None:
-        self.hub.export(self, name, fmt, reviewed_only)
+        self.notify(Notice("Signed out", f"Reload the page to sign in as someone else than "
+                                         f"{self.user}."))
 
     def close(self) -> None:
         with self.lock:
             if self.view is not None:
-                locks.release_image(self.ws, self.user, self.view.image_id)
+                locks.release_image(self.hub.ws, self.user, self.view.image_id)

@@ -53,6 +53,15 @@ class ShapeView:
 
 
 @dataclass(frozen=True)
+class Notice:
+    """A notification for the annotator: title, body (plain text) and colour."""
+
+    title: str
+    body: str
+    color: str = "blue"
+
+
+@dataclass(frozen=True)
 class FindingView:
     """A consistency finding: what is wrong, and which shapes it is about."""
 
