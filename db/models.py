@@ -181,6 +181,9 @@ class Shape(Base):
     score: Mapped[float | None] = mapped_column(Float)
     # The polygon as the model proposed it, kept once a person edits the geometry.
     model_polygon: Mapped[list[Any] | None] = mapped_column(JSON)
+    # The garment's full (amodal) outline, of which ``polygon`` is the visible part; None
+    # where unknown.
+    amodal_polygon: Mapped[list[Any] | None] = mapped_column(JSON)
     created_by: Mapped[str | None] = mapped_column(String(NAME))
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]

@@ -18,7 +18,7 @@ from labeller.shapes import utcnow
 
 SHAPE_FIELDS = ("task_id", "parent_id", "polygon", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
                 "area", "layer_order", "source", "status", "model_version_id", "score",
-                "model_polygon", "created_by")
+                "model_polygon", "amodal_polygon", "created_by")
 LABEL_FIELDS = ("id", "task_id", "class_id", "source", "status", "model_version_id", "score",
                 "proposed_class_id", "polygon", "updated_by", "extra")
 # How far back undo and redo look in one user's history.
@@ -58,6 +58,12 @@ def restore(session: Session, image: Image, state: dict) -> None:
     gone = [i for i, v in shapes.items() if v is None]
     # Children first, so a cascade from a parent never deletes a row twice.
     existing = {s.id: s for s in session.scalars(select(Shape).where(Shape.id.in_(list(shapes))))}
+    # A part that comes back to a garment first leaves the one about to go (a split's
+    # piece, say), or the database's cascade would take it along.
+    for shape_id, shape in existing.items():
+        if shapes[shape_id] is not None and shape.parent_id in gone:
+            shape.parent_id = None
+    session.flush()
     for shape_id in sorted(gone, key=lambda i: existing[i].parent_id is None if i in existing
                            else True):
         if shape_id in existing:
@@ -72,8 +78,8 @@ def restore(session: Session, image: Image, state: dict) -> None:
             shape = Shape(id=shape_id, image_id=image.id,
                           created_at=datetime.fromisoformat(data["created_at"]))
             session.add(shape)
-        for name in SHAPE_FIELDS:
-            setattr(shape, name, data[name])
+        for name in SHAPE_FIELDS:  # a row written before a field existed has none of it
+            setattr(shape, name, data.get(name))
         shape.updated_at = utcnow()
         session.flush()
         session.execute(delete(Label).where(Label.shape_id == shape_id)

@@ -12,10 +12,13 @@ from labeller.schema import Schema, TaskDef
 from model import dataset_folder as dsf
 from model.errors import TeelabError
 
+# A garment's full outline (polygons, as ``segmentation``), where it is known: the visible
+# part is ``segmentation``. Synthetic piles write it; export writes it back.
+AMODAL_KEY = "amodal_segmentation"
 # Keys teelab reads itself; any others ride along in ``extra`` and come back on export.
 IMAGE_KEYS = {"id", "file_name", "width", "height", "split", "labelled"}
 ANNOTATION_KEYS = {"id", "image_id", "category_id", "segmentation", "area", "bbox", "iscrowd",
-                   "score", "garment_id", "parent_id", "model_version"}
+                   "score", "garment_id", "parent_id", "model_version", AMODAL_KEY}
 
 
 @dataclass
@@ -34,6 +37,7 @@ class PendingShape:
     # The file's own area, kept where it gives one: a generator may count the mask's
     # pixels, which the polygon only approximates.
     area: float | None = None
+    amodal: geometry.Rings | None = None  # the full outline, where the file gives one
 
 
 @dataclass
@@ -268,6 +272,8 @@ def _add(spec: TaskDef, coco: CocoTask, ann: dict, shapes: list[PendingShape],
         return f"unknown class {name!r} for task {spec.name}"
     try:
         rings = _rings(ann, width, height)
+        amodal = (geometry.normalise(ann[AMODAL_KEY], width, height)
+                  if spec.owns_shapes and AMODAL_KEY in ann else None)
     except geometry.PolygonError as exc:
         return str(exc)
     score = ann.get("score") if isinstance(ann.get("score"), int | float) else None
@@ -296,7 +302,7 @@ def _add(spec: TaskDef, coco: CocoTask, ann: dict, shapes: list[PendingShape],
     shape = PendingShape(ref=ann_id, task=spec.name, rings=rings, class_index=index, score=score,
                          parent_ref=parent_ref, extra=extra,
                          area=float(ann["area"]) if isinstance(ann.get("area"), int | float)
-                         and ann["area"] > 0 else None)
+                         and ann["area"] > 0 else None, amodal=amodal)
     shapes.append(shape)
     by_ref[(spec.name, ann_id)] = shape
     return None

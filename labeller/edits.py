@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from sqlalchemy.orm import Session
 
 from db.models import AuditEntry, Image, ImageTask, Label, Shape
-from labeller import audit, geometry
+from labeller import audit, geometry, layers
 from labeller.locks import StaleEditError, claim
 from labeller.records import HUMAN_STATUSES, load_shapes
 from labeller.shapes import new_label, new_shape, set_polygon, utcnow
@@ -82,6 +82,16 @@ class _Edit:
             label.updated_by, label.updated_at = self.user, utcnow()
         if shape.status in ("proposed", "rejected"):
             shape.status = "accepted"
+
+    def reshape(self, shape: Shape, polygon) -> None:
+        """A person's new outline for ``shape`` (COCO rings or one flat ring); the model's
+        outline is kept once, and the outline now holds for every task."""
+        if shape.source == "model" and shape.model_polygon is None:
+            shape.model_polygon = shape.polygon
+        set_polygon(shape, _rings(polygon, self.image), self.image)
+        shape.status = "edited"
+        for label in shape.labels:
+            label.polygon = None
 
     def add(self, task: str, polygon, labels: dict[str, str], parent_id: int | None) -> Shape:
         spec = self.ws.schema.task(task)
@@ -183,15 +193,8 @@ def relabel(ws: Workspace, user: str, image_id: int, version: int, shape_id: int
 def replace_polygon(ws: Workspace, user: str, image_id: int, version: int, shape_id: int,
                     polygon) -> EditResult:
     """Replaces a shape's polygon (COCO rings or one flat ring)."""
-    def change(edit: _Edit) -> None:
-        shape = edit.shape(shape_id)
-        if shape.source == "model" and shape.model_polygon is None:
-            shape.model_polygon = shape.polygon
-        set_polygon(shape, _rings(polygon, edit.image), edit.image)
-        shape.status = "edited"
-        for label in shape.labels:
-            label.polygon = None  # a person's outline holds for every task now
-    return _run(ws, user, image_id, version, "replace_polygon", change)
+    return _run(ws, user, image_id, version, "replace_polygon",
+                lambda edit: edit.reshape(edit.shape(shape_id), polygon))
 
 
 def add_shape(ws: Workspace, user: str, image_id: int, version: int, task: str, polygon,
@@ -228,8 +231,10 @@ def delete_shape(ws: Workspace, user: str, image_id: int, version: int,
 
 def set_layer_order(ws: Workspace, user: str, image_id: int, version: int,
                     shape_ids_top_first: Sequence[int]) -> EditResult:
-    """Orders a pile from the top down and sets each garment's layer from it: ``top`` where
-    no garment above meets it, ``occluded`` otherwise."""
+    """Orders a pile from the top down and reshapes it (:func:`labeller.layers.restack`):
+    where two garments swap places, the one now above takes back what its full outline
+    covers and the one below loses the overlap. Each garment's layer follows: ``occluded``
+    where a garment above covers it, ``top`` otherwise."""
     layer = ws.schema.layer_task
     if layer is None:
         raise TeelabError("the schema has no layer task")
@@ -240,14 +245,29 @@ def set_layer_order(ws: Workspace, user: str, image_id: int, version: int,
             raise TeelabError("a shape appears twice in the layer order")
         for shape in order:
             edit.check_task_applies(shape, layer.name)
+        before = layers.top_first([(s.id, s.layer_order, _class_of(edit, s, layer.name))
+                                   for s in order])
         for shape in load_shapes(edit.session, edit.image.id):
             if shape.layer_order is not None and shape.id not in shape_ids_top_first:
                 shape.layer_order = None
-        for rank, shape in enumerate(order):
+        try:
+            restacked = layers.restack(
+                [layers.PileShape(s.id, s.polygon, s.amodal_polygon) for s in order], before,
+                [s.id for s in order], edit.image.width, edit.image.height)
+        except geometry.PolygonError as exc:
+            raise TeelabError(str(exc)) from None
+        for rank, (shape, result) in enumerate(zip(order, restacked, strict=True)):
             shape.layer_order = rank
-            covered = any(geometry.touch(upper.polygon, shape.polygon) for upper in order[:rank])
-            edit.set_class(shape, layer.name, "occluded" if covered else "top")
+            if result.changed:
+                edit.reshape(shape, result.visible)
+            shape.amodal_polygon = result.full
+            edit.set_class(shape, layer.name, "occluded" if result.covered else "top")
     return _run(ws, user, image_id, version, "set_layer_order", change)
+
+
+def _class_of(edit: _Edit, shape: Shape, task: str) -> str | None:
+    label = edit.label(shape, task)
+    return edit.ws.catalog.class_name(label.class_id) if label is not None else None
 
 
 def accept_all(ws: Workspace, user: str, image_id: int, version: int, min_score: float = 0.0,

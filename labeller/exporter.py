@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
-from labeller.coco_reader import task_order
+from labeller.coco_reader import AMODAL_KEY, task_order
 from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
 from labeller.shapes import utcnow
 from labeller.workspace import Workspace
@@ -153,6 +153,8 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
                    "bbox": [round(x, 2), round(y, 2), round(w, 2), round(h, 2)], "iscrowd": 0}
             if spec.parent:
                 ann["garment_id"] = shape.parent_id
+            if spec.owns_shapes and shape.amodal_polygon:
+                ann[AMODAL_KEY] = [[round(v, 2) for v in ring] for ring in shape.amodal_polygon]
             if label.source == "model" and label.score is not None:
                 ann["score"] = round(label.score, 4)
             if label.status == "proposed" and label.model_version:

@@ -96,11 +96,13 @@ def area(rings: Rings, width: int, height: int) -> float:
 def rasterize(rings: Rings, height: int, width: int) -> np.ndarray:
     """A full-size bool (H, W) mask."""
     canvas = np.zeros((height, width), np.uint8)
-    _fill(canvas, rings, 0.0, 0.0, 1.0)
+    fill_rings(canvas, rings, 0.0, 0.0, 1.0)
     return canvas.astype(bool)
 
 
-def _fill(canvas: np.ndarray, rings: Rings, x0: float, y0: float, scale: float) -> None:
+def fill_rings(canvas: np.ndarray, rings: Rings, x0: float, y0: float, scale: float) -> None:
+    """Fills ``rings`` into ``canvas`` (1), whose pixel (0, 0) is image pixel (x0, y0)
+    and which is ``scale`` times the image's size."""
     polys = [np.round((np.asarray(r, np.float64).reshape(-1, 2) - (x0, y0)) * scale
                       * (1 << SHIFT)).astype(np.int32) for r in rings]
     cv2.fillPoly(canvas, polys, 1, lineType=cv2.LINE_8, shift=SHIFT)
@@ -122,7 +124,7 @@ def local_masks(shapes: Sequence[Rings], margin: float = 0.0) -> tuple[list[np.n
     masks = []
     for rings in shapes:
         canvas = np.zeros((h, w), np.uint8)
-        _fill(canvas, rings, x0, y0, scale)
+        fill_rings(canvas, rings, x0, y0, scale)
         masks.append(canvas.astype(bool))
     return masks, scale
 

@@ -290,6 +290,7 @@ def _store(ws: Workspace, item: _Item, sha: str, name: str, size: int, width: in
                               score=pending.score)
             if pending.area is not None:
                 shape.area = pending.area
+            shape.amodal_polygon = pending.amodal
             new_label(shape, catalog.task_ids[pending.task],
                       catalog.class_by_index[(pending.task, pending.class_index)],
                       source="import", status="accepted", score=pending.score,

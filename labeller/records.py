@@ -45,6 +45,7 @@ class ShapeRecord:
     area: float
     bbox: tuple[float, float, float, float]
     labels: dict[str, LabelRecord] = field(default_factory=dict)
+    amodal_polygon: list | None = None  # the full outline, where known (polygon: visible)
 
     @property
     def rejected(self) -> bool:
@@ -114,7 +115,8 @@ def shape_records(shapes: list[Shape], catalog: Catalog,
             status=shape.status, score=shape.score,
             model_version=versions.get(shape.model_version_id),
             model_polygon=shape.model_polygon, area=shape.area,
-            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels))
+            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels,
+            amodal_polygon=shape.amodal_polygon))
     return records
 
 

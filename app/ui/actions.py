@@ -40,6 +40,15 @@ class Action(StrEnum):
     FINISH_DRAWING = "finish_drawing"
     CANCEL = "cancel"
     UNDO = "undo"
+    # the pile tools
+    SPLIT_TOOL = "split_tool"
+    MERGE = "merge"
+    BRUSH_TOOL = "brush_tool"
+    ERASER_TOOL = "eraser_tool"
+    BRUSH_BIGGER = "brush_bigger"
+    BRUSH_SMALLER = "brush_smaller"
+    STROKE = "stroke"
+    SEPARATE_TOOL = "separate_tool"
     REDO = "redo"
     # the view
     CYCLE_TASK = "cycle_task"

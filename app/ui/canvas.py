@@ -30,6 +30,8 @@ JPEG_QUALITY = 88
 Z_OVERLAY, Z_OUTLINE, Z_VERTEX, Z_DRAFT = -0.002, -0.004, -0.006, -0.008
 VERTEX_HALF = 0.045  # world units: about 5 screen pixels at the fitted zoom
 SELECTED_COLOR = (255, 255, 255)
+PARTNER_COLOR = (255, 140, 0)  # the second selection, the one a merge takes in
+STROKE_COLOR = (255, 60, 200)
 VERTEX_COLOR = (255, 60, 60)
 ACTIVE_VERTEX_COLOR = (255, 230, 0)
 DRAFT_COLOR = (0, 230, 255)
@@ -87,10 +89,6 @@ def _reported_aspect(camera: viser.CameraHandle) -> float | None:
     return width / height if width and height else None
 
 
-async def _ignore_drag(_event: viser.SceneNodeDragEvent) -> None:
-    return None
-
-
 def _slots(count: int, least: int = 64) -> int:
     """Room for ``count`` items: a power of two, at least ``least``."""
     return max(least, 1 << max(count - 1, 0).bit_length())
@@ -98,17 +96,19 @@ def _slots(count: int, least: int = 64) -> int:
 
 ClickHandler = Callable[[float, float, str | None], None]
 VertexHandler = Callable[[int, float, float], None]
+DragHandler = Callable[[str, float, float], None]  # phase (start, update, end), pixel x, y
 
 
 class Canvas:
     """Scene nodes of one client. Handlers get full-resolution pixels."""
 
     def __init__(self, client: viser.ClientHandle, on_click: ClickHandler,
-                 on_vertex_moved: VertexHandler) -> None:
+                 on_vertex_moved: VertexHandler, on_photo_drag: DragHandler) -> None:
         self.client = client
         self.frame: PixelFrame | None = None
         self.display: Display | None = None
         self._on_vertex_moved = on_vertex_moved
+        self._on_photo_drag = on_photo_drag
         self._image: viser.ImageHandle | None = None
         self._overlay: viser.ImageHandle | None = None
         self._outline: viser.LineSegmentsHandle | None = None
@@ -116,6 +116,8 @@ class Canvas:
         self._vertex_xy = np.zeros((0, 2))  # full-res pixels of the quads shown
         self._ring_offset = 0
         self._draft: list[viser.SceneNodeHandle] = []
+        self._stroke: viser.LineSegmentsHandle | None = None
+        self._partner: viser.LineSegmentsHandle | None = None
         self.overlay_visible = True
         self._fit_aspect = 1.4
         self._fit_position: np.ndarray | None = None
@@ -148,6 +150,8 @@ class Canvas:
         with self.client.atomic():
             self.clear_selection()
             self.set_draft([])
+            self.set_stroke([], 0.0)
+            self.show_partner(None)
             if self._image is not None and not changed_size:
                 self._image.image = pixels
             else:
@@ -158,10 +162,19 @@ class Canvas:
                     jpeg_quality=JPEG_QUALITY, cast_shadow=False, receive_shadow=False)
                 # A left-drag bound to the photo is one the camera does not get: viser
                 # would orbit, tilting the page out of its flat, straight-down view.
-                # Right-drag still pans and the wheel zooms; clicks still arrive.
-                self._image.on_drag(_ignore_drag)
+                # Right-drag still pans and the wheel zooms; clicks still arrive. The
+                # drag itself is a brush stroke where a brush is on.
+                self._image.on_drag(self._photo_dragged)
         if changed_size:
             self.fit()
+
+    async def _photo_dragged(self, event: viser.SceneNodeDragEvent) -> None:
+        if self.frame is None or event.button != "left":
+            return
+        x, y = self.frame.to_pixel(event.end_position[0], event.end_position[1])
+        # The handler takes the session's lock and may write the store: off the event loop.
+        await asyncio.get_running_loop().run_in_executor(
+            None, self._on_photo_drag, event.phase, float(x), float(y))
 
     def set_overlay(self, rgba: np.ndarray) -> None:
         assert self.frame is not None
@@ -344,3 +357,31 @@ class Canvas:
             self._draft.append(self.client.scene.add_line_segments(
                 "/draft/edges", np.stack([world[:-1], world[1:]], axis=1), DRAFT_COLOR,
                 thickness=2.0, thickness_units="screen"))
+
+    # -- the pile tools ----------------------------------------------------------------
+    def set_stroke(self, points: list[tuple[float, float]], radius: float) -> None:
+        """Shows a brush stroke being drawn, as wide as the brush (pixels)."""
+        if self._stroke is not None:
+            self._stroke.remove()
+            self._stroke = None
+        if not points or self.frame is None:
+            return
+        world = self.frame.to_world(np.asarray(points, dtype=np.float64), Z_DRAFT)
+        ends = np.stack([world[:-1], world[1:]], axis=1) if len(world) > 1 else \
+            np.stack([world, world + (1e-4, 0.0, 0.0)], axis=1)
+        self._stroke = self.client.scene.add_line_segments(
+            "/draft/stroke", ends, STROKE_COLOR,
+            thickness=max(2 * radius * self.frame.units_per_pixel, 1e-3), thickness_units="world")
+
+    def show_partner(self, shape: ShapeView | None) -> None:
+        """Outlines the second selection (the shape a merge takes in), or none."""
+        if self._partner is not None:
+            self._partner.remove()
+            self._partner = None
+        if shape is None or self.frame is None:
+            return
+        rings = [r for r in shape.rings if len(r) >= 2]
+        if rings:
+            self._partner = self.client.scene.add_line_segments(
+                "/selection/partner", np.concatenate([self._segments(r) for r in rings]),
+                PARTNER_COLOR, thickness=3.0, thickness_units="screen")

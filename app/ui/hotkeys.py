@@ -45,13 +45,23 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey(Action.DELETE, "backspace", "Delete the selected vertex, else the shape"),
     Hotkey(Action.START_DRAWING, "C", "Draw a new polygon (click its points)"),
     Hotkey(Action.BOX_TO_MASK, "B", "Box to mask: two drawn points are box corners; GrabCut outlines"),
-    Hotkey(Action.FINISH_DRAWING, "enter", "Close the polygon being drawn"),
-    Hotkey(Action.CANCEL, "escape", "Cancel drawing / clear the selection"),
+    Hotkey(Action.FINISH_DRAWING, "enter", "Close the polygon being drawn / split"),
+    Hotkey(Action.CANCEL, "escape", "Cancel drawing or a tool / clear the selection"),
     Hotkey(Action.UNDO, "Z", "Undo my last edit"),
     Hotkey(Action.REDO, "Z", "Redo", "shift"),
     Hotkey(Action.CYCLE_TASK, "T", "Cycle the task in view (state, layer, parts, all)"),
-    Hotkey(Action.BRING_TO_TOP, "pageup", "Bring the selected garment to the top of the pile"),
-    Hotkey(Action.SEND_DOWN, "pagedown", "Send the selected garment one down"),
+    Hotkey(Action.BRING_TO_TOP, "pageup",
+           "Bring the selected garment to the top of the pile (it takes back what it hid)"),
+    Hotkey(Action.SEND_DOWN, "pagedown",
+           "Send the selected garment one down (it loses what the one above covers)"),
+    Hotkey(Action.SPLIT_TOOL, "K", "Split: click points across the selection, Enter cuts"),
+    Hotkey(Action.MERGE, "M", "Merge the second selection (Shift+click it) into the selection"),
+    Hotkey(Action.BRUSH_TOOL, "G", "Brush: drag to add to the selection"),
+    Hotkey(Action.ERASER_TOOL, "V", "Eraser: drag to take away from the selection"),
+    Hotkey(Action.BRUSH_BIGGER, "R", "Bigger brush"),
+    Hotkey(Action.BRUSH_SMALLER, "R", "Smaller brush", "shift"),
+    Hotkey(Action.SEPARATE_TOOL, "I",
+           "Separate: click inside one garment of a blob to cut it out"),
     Hotkey(Action.TOGGLE_OVERLAY, "O", "Show or hide the overlay"),
     Hotkey(Action.FIT_VIEW, "F", "Fit the image in the view"),
     Hotkey(Action.SHOW_HELP, "H", "This help"),
@@ -89,8 +99,9 @@ def help_markdown() -> str:
         seen.add((hotkey.action, hotkey.label))
         rows.append(f"| {hotkey.shown} | {hotkey.label} |")
     mouse = ("Click: select the top-most shape. Drag a red vertex: move it. Shift+click near "
-             "an edge: add a vertex there. Right-drag: pan. Wheel: zoom. "
-             "Ctrl+K: every command.")
+             "an edge: add a vertex there; Shift+click another shape: select it as the "
+             "second (for M). With the brush or eraser on (G, V), a left-drag is a stroke, "
+             "applied on release. Right-drag: pan. Wheel: zoom. Ctrl+K: every command.")
     return "| key | does |\n|---|---|\n" + "\n".join(rows) + f"\n\n{mouse}"
 
 

@@ -1,9 +1,10 @@
 """What one browser tab shows: the image and the task in view, the selection, the draft
 of draw mode, and the panels that describe them.
 
-:class:`Screen` is the one place that puts things on a tab's canvas and panels; the
-actions (:mod:`app.ui.session`, :mod:`app.ui.shape_actions`) change its state and ask it
-to show the result. It reads the store only to show an image (``store_views``).
+:class:`Screen` holds a tab's canvas and panels and what they show; the actions
+(:mod:`app.ui.session`, :mod:`app.ui.shape_actions`, :mod:`app.ui.pile_tools`) change
+its state and show the result through it. It reads the store only to show an image
+(``store_views``).
 """
 
 from __future__ import annotations

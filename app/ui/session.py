@@ -30,6 +30,7 @@ from app.ui.export_panel import ExportPanel
 from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
 from app.ui.instances import InstancePanel
 from app.ui.model_panel import ModelPanel
+from app.ui.pile_tools import RADIUS_STEP, PileTools, Tool
 from app.ui.queue import Move, QueuePanel, QueueWalker
 from app.ui.screen import Screen
 from app.ui.shape_actions import ShapeActions
@@ -65,19 +66,20 @@ class AnnotatorSession:
         self.model_panel.show(hub.model_summary())
         self.export_panel = ExportPanel(gui, self.act)
         canvas = Canvas(self.client, partial(self.act, Action.CLICK),
-                        partial(self.act, Action.MOVE_VERTEX))
+                        partial(self.act, Action.MOVE_VERTEX), partial(self.act, Action.STROKE))
         self.screen = Screen(ws=hub.ws, layout=hub.layout, pixels=hub.pixels,
                              client=self.client, user=self.user, canvas=canvas,
                              instances=instances, queue_panel=queue_panel, header=header,
                              progress=hub.progress, event_loop=hub.event_loop)
         header.content = self.screen.header_text()
         self.shapes = ShapeActions(screen=self.screen, ws=hub.ws, user=self.user)
+        self.tools = PileTools(screen=self.screen, shapes=self.shapes)
         self.actions = self._action_table()
         self.commands = register_hotkeys(gui, self._hotkey)
         self.act(Action.FIRST_IMAGE)
 
     def _action_table(self) -> dict[Action, Callable[..., None]]:
-        walker, screen, shapes = self.walker, self.screen, self.shapes
+        walker, screen, shapes, tools = self.walker, self.screen, self.shapes, self.tools
         table = {
             Action.FIRST_IMAGE: lambda: self._go(walker.first()),
             Action.NEXT_IMAGE: lambda: self._go(walker.next(screen.image_id)),
@@ -100,10 +102,18 @@ class AnnotatorSession:
             Action.SEND_DOWN: shapes.send_down,
             Action.CLICK: self.click,
             Action.MOVE_VERTEX: shapes.move_vertex,
-            Action.START_DRAWING: shapes.start_drawing,
+            Action.START_DRAWING: self.start_drawing,
             Action.BOX_TO_MASK: shapes.box_to_mask,
-            Action.FINISH_DRAWING: shapes.finish_drawing,
+            Action.FINISH_DRAWING: lambda: tools.finish() or shapes.finish_drawing(),
             Action.CANCEL: self.cancel,
+            Action.SPLIT_TOOL: partial(tools.start, Tool.SPLIT),
+            Action.MERGE: tools.merge,
+            Action.BRUSH_TOOL: partial(tools.start, Tool.BRUSH),
+            Action.ERASER_TOOL: partial(tools.start, Tool.ERASER),
+            Action.BRUSH_BIGGER: partial(tools.resize, RADIUS_STEP),
+            Action.BRUSH_SMALLER: partial(tools.resize, 1 / RADIUS_STEP),
+            Action.STROKE: tools.drag,
+            Action.SEPARATE_TOOL: partial(tools.start, Tool.SEPARATE),
             Action.UNDO: partial(shapes.replay, edits.undo, "undo"),
             Action.REDO: partial(shapes.replay, edits.redo, "redo"),
             Action.CYCLE_TASK: self.cycle_task,
@@ -164,6 +174,7 @@ class AnnotatorSession:
         if move.mode is not None:
             self.screen.queue_panel.mode.value = move.mode
         if move.image_id is not None:
+            self.tools.reset()
             self.screen.show(move.image_id)
         elif move.empty:
             self.screen.show_empty()
@@ -182,9 +193,15 @@ class AnnotatorSession:
             screen.draw.add(x, y, view.width, view.height)
             screen.show_draft()
             return
+        if self.tools.click(x, y):
+            return
         shape = screen.selected_shape
         if shape is not None and modifier == "shift":
-            self.shapes.insert_vertex(shape, x, y)
+            hit = screen.shape_at(x, y)
+            if self.shapes.near_edge(shape, x, y) or hit is None or hit.shape_id == shape.shape_id:
+                self.shapes.insert_vertex(shape, x, y)
+            else:
+                self.tools.set_partner(hit.shape_id)
             return
         vertex = screen.canvas.vertex_near(x, y) if shape is not None else None
         if vertex is not None:
@@ -192,6 +209,8 @@ class AnnotatorSession:
             screen.show_selection()
             return
         hit = screen.shape_at(x, y)
+        if self.tools.partner is not None:
+            self.tools.set_partner(None)
         screen.select(hit.shape_id if hit is not None else None)
 
     def select_finding(self, index: int) -> None:
@@ -202,8 +221,14 @@ class AnnotatorSession:
         self.screen.select(finding.shape_ids[0] if finding.shape_ids else None)
         self.notify(Notice(finding.kind, finding.message))
 
+    def start_drawing(self) -> None:
+        self.tools.reset()
+        self.shapes.start_drawing()
+
     def cancel(self) -> None:
         screen = self.screen
+        if self.tools.cancel():
+            return
         if screen.draw.active:
             screen.draw.cancel()
             screen.show_draft()

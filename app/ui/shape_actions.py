@@ -114,11 +114,17 @@ class ShapeActions:
         rings = [ring if r is edited else r for r in shape.rings]
         self.edit(edits.replace_polygon, shape.shape_id, [flat_ring(r) for r in rings])
 
+    def near_edge(self, shape: ShapeView, x: float, y: float) -> bool:
+        """Whether (x, y) lies within a shift+click's reach of an edge of ``shape``."""
+        _, _, distance = nearest_on_edges(np.asarray(shape.polygon, dtype=np.float64), x, y)
+        return distance <= EDGE_REACH_PX / max(self.screen.canvas.display.factor, 1e-6)
+
     def insert_vertex(self, shape: ShapeView, x: float, y: float) -> None:
         ring = np.asarray(shape.polygon, dtype=np.float64)
         edge, point, distance = nearest_on_edges(ring, x, y)
         if distance > EDGE_REACH_PX / max(self.screen.canvas.display.factor, 1e-6):
-            raise TeelabError("shift+click closer to an edge of the selected shape")
+            raise TeelabError("shift+click closer to an edge of the selected shape, or on "
+                              "another shape to select it as the second")
         self.screen.vertex = edge + 1
         self._replace_ring(shape, np.insert(ring, edge + 1, point, axis=0))
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from app.ui.imaging import Display, display_copy
 from app.ui.views import FindingView, ImageView, LabelView, ShapeView
-from labeller import consistency, records
+from labeller import consistency, layers, records
 from labeller.media import read_bgr
 from labeller.workspace import Workspace
 
@@ -91,12 +91,9 @@ def _label(record: records.LabelRecord) -> LabelView:
 
 
 def pile_top_first(shapes: Sequence[records.ShapeRecord], layer_task: str | None) -> list[int]:
-    """Garment ids from the top of the pile down: a set layer order first, then shapes
-    labelled ``top`` above ``occluded`` ones, then by id."""
-    def key(shape: records.ShapeRecord):
-        layer = shape.class_of(layer_task) if layer_task else None
-        return (shape.layer_order is None, shape.layer_order or 0, layer == "occluded", shape.id)
-    return [s.id for s in sorted(shapes, key=key)]
+    """Garment ids from the top of the pile down (:func:`labeller.layers.top_first`)."""
+    return layers.top_first([(s.id, s.layer_order, s.class_of(layer_task) if layer_task else None)
+                             for s in shapes])
 
 
 def image_view(ws: Workspace, layout: TaskLayout, pixels: PixelCache, image_id: int) -> ImageView:

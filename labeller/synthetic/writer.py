@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from labeller.coco_reader import AMODAL_KEY
 from labeller.synthetic.grasp_truth import GraspTruth
 from labeller.synthetic.labels import (
     CONVENTIONS,
@@ -135,6 +136,12 @@ class DatasetWriter:
             base = {"id": ann_id, "image_id": image_id, **shape, "occluded_fraction": garment.covered}
             state = {**base, "category_id": category_id("state", garment.state),
                      "fold_history": garment.history, "source": garment.source}
+            whole = scene.layout.placed[index].sprite.mask
+            # Seen from above, the image is the table top's own frame and the box the sprite's.
+            if scene.table is None and scene.boxes and whole.shape == mask.shape:
+                amodal = _shape(smooth_mask(whole), box)
+                if amodal is not None:
+                    state[AMODAL_KEY] = amodal["segmentation"]
             if garment.on_top:
                 state["on_top"] = garment.on_top
             self.annotations["state"].append(state)
