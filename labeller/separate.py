@@ -146,7 +146,10 @@ def seeds(blob: np.ndarray, height: np.ndarray,
     from_far = np.zeros(blob.shape, np.uint8)
     from_far[fy, fx] = 1
     back = np.where(blob, _flood(height, blob, from_far) - height, -np.inf)
-    ny, nx = _bottom(back, (back >= MIN_PASS) & (behind < MIN_PASS))
+    own = blob & (behind < MIN_PASS)  # what the click reaches without a climb
+    deep = own & (back >= MIN_PASS)
+    ny, nx = _bottom(back, deep) if deep.any() else np.unravel_index(
+        int(np.argmax(np.where(own, back, -np.inf))), back.shape)
     near = _disc(blob.shape, click, 1) | _disc(blob.shape, (int(nx), int(ny)), radius(nx, ny))
     far = _disc(blob.shape, (int(fx), int(fy)), radius(fx, fy))
     return near & blob & ~far, far & blob

@@ -202,3 +202,21 @@ def press(page: Page, key: str) -> None:
     """A hotkey, with the focus on the canvas (not in a text field)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")
     page.keyboard.press(key)
+
+
+def open_image(page: Page, image_id: int) -> None:
+    """Opens an image by id from the queue panel and waits until it is on screen."""
+    fill(page, "Go to image", str(image_id))
+    button(page, "Open").click()
+    wait_text(page, rf"image #{image_id}\b")
+
+
+def drag(page: Page, points: list[tuple[float, float]], step_ms: int = 70) -> None:
+    """A left-button drag through screen ``points``, at a person's pace (viser sends a
+    drag's moves about 20 times a second)."""
+    page.mouse.move(*points[0])
+    page.mouse.down()
+    for point in points[1:]:
+        page.mouse.move(*point, steps=3)
+        page.wait_for_timeout(step_ms)
+    page.mouse.up()
