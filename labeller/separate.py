@@ -23,7 +23,8 @@ from labeller import geometry
 from labeller.mask_ops import MIN_PIECE_PX, Frame
 
 WORK_SIDE = 256
-EDGE_WEIGHT = 1.5
+EDGE_WEIGHT = 1.5  # how much a photo edge counts against the blob's narrowing
+TEXTURE_WINDOW = 15  # working-copy pixels: a couple of periods of a shirt's stripes
 SEED_SHARE = 0.3   # a seed disc's radius, as a share of its depth inside the blob
 SEED_CAP = 0.04    # and at most this share of the working copy's longer side
 MIN_PASS = 0.08    # a basin this little below its pass is the same garment, not another
@@ -80,17 +81,33 @@ def _photo_window(pixels_rgb: np.ndarray, frame: Frame, width: int, height: int,
     return cv2.cvtColor(window, cv2.COLOR_RGB2LAB).astype(np.float32)
 
 
-def elevation(blob: np.ndarray, photo_lab: np.ndarray) -> np.ndarray:
-    """0 deep inside the blob, towards 1 where it narrows, plus the photo's edges."""
-    depth = cv2.distanceTransform(blob.astype(np.uint8), cv2.DIST_L2, 5)
-    narrow = 1.0 - depth / max(float(depth.max()), 1e-6)
-    smooth = cv2.GaussianBlur(photo_lab, (0, 0), 1.5)
+def _edges(features: np.ndarray, blob: np.ndarray, sigma: float) -> np.ndarray:
+    """Edges of a feature image at one scale, 0..1 (1: the blob's strongest)."""
+    smooth = cv2.GaussianBlur(features, (0, 0), sigma)
     gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
     edges = np.sqrt((gx * gx + gy * gy).sum(axis=2))
     inside = edges[blob]
     top = float(np.percentile(inside, 99)) if inside.size else 0.0
-    edges = np.clip(edges / top, 0.0, 1.0) if top > 0 else np.zeros_like(edges)
+    return np.clip(edges / top, 0.0, 1.0) if top > 0 else np.zeros_like(edges)
+
+
+def texture(photo_lab: np.ndarray, window: int = TEXTURE_WINDOW) -> np.ndarray:
+    """Each pixel's neighbourhood as colour mean and spread: a striped or printed shirt
+    is one even texture, its border with another garment a change of texture."""
+    mean = cv2.blur(photo_lab, (window, window))
+    spread = np.sqrt(np.maximum(cv2.blur(photo_lab * photo_lab, (window, window)) - mean ** 2,
+                                0.0))
+    return np.concatenate([mean, spread], axis=2)
+
+
+def elevation(blob: np.ndarray, photo_lab: np.ndarray) -> np.ndarray:
+    """0 deep inside the blob, towards 1 where it narrows, plus the photo's edges. An edge
+    counts where the colour and the texture around it change alike: stripes and prints
+    are edges of colour only."""
+    depth = cv2.distanceTransform(blob.astype(np.uint8), cv2.DIST_L2, 5)
+    narrow = 1.0 - depth / max(float(depth.max()), 1e-6)
+    edges = np.minimum(_edges(photo_lab, blob, 1.5), _edges(texture(photo_lab), blob, 2.0))
     return narrow + EDGE_WEIGHT * edges
 
 
