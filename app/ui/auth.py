@@ -64,7 +64,10 @@ THROTTLE = Throttle()
 
 
 def client_address(client: viser.ClientHandle) -> str:
-    """The client's IP address (viser keeps it on the websocket), or ``"unknown"``."""
+    """The client's IP address (viser keeps it on the websocket), or ``"unknown"``.
+    viser 1.1 has no public accessor for it, hence the private fields (checked: the
+    ``ClientHandle`` API is ``client_id``, ``scene``, ``gui``, ``camera``,
+    ``local_storage``, ``flush``, ``atomic``, notifications, renders, downloads)."""
     try:
         server = client._viser_server._websock_server
         return str(server._live_connections[client.client_id].remote_address[0])
@@ -77,7 +80,8 @@ def read_storage(client: viser.ClientHandle, key: str,
     """Asks the browser for local-storage ``key`` and returns at once; ``then(value)`` runs
     on a worker thread when the answer comes (None where the key is missing or storage is
     blocked). Nothing waits for a browser that never answers: its handler goes with its
-    connection. (viser's own ``get_item`` blocks the calling thread until the answer.)"""
+    connection. (viser's own ``get_item`` blocks the calling thread until the answer, and
+    is its only public read, so this registers a handler on the connection itself.)"""
     request = uuid.uuid4().hex
     connection = client._websock_connection
 
