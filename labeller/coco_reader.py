@@ -7,18 +7,16 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import TeelabError
+from common.files import read_json
 from labeller import geometry
 from labeller.schema import Schema, TaskDef
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
-# A garment's full outline (polygons, as ``segmentation``), where it is known: the visible
-# part is ``segmentation``. Synthetic piles write it; export writes it back.
-AMODAL_KEY = "amodal_segmentation"
 # Keys teelab reads itself; any others ride along in ``extra`` and come back on export.
 IMAGE_KEYS = {"id", "file_name", "width", "height", "split", "labelled"}
 ANNOTATION_KEYS = {"id", "image_id", "category_id", "segmentation", "area", "bbox", "iscrowd",
-                   "score", "garment_id", "parent_id", "model_version", AMODAL_KEY}
+                   "score", "garment_id", "parent_id", "model_version", dsf.AMODAL_KEY}
 
 
 @dataclass
@@ -145,7 +143,7 @@ def read_task_files(schema: Schema, folder: Path, refused: list[tuple[str, str]]
                                        f"({', '.join(schema.names)})"))
             continue
         try:
-            tasks[path.stem] = _parse(path.stem, dsf.read_json(path), path.name, refused)
+            tasks[path.stem] = _parse(path.stem, read_json(path), path.name, refused)
         except TeelabError as exc:
             refused.append((path.name, str(exc).removeprefix(f"{path}: ")))
     if not tasks and not refused:
@@ -272,8 +270,8 @@ def _add(spec: TaskDef, coco: CocoTask, ann: dict, shapes: list[PendingShape],
         return f"unknown class {name!r} for task {spec.name}"
     try:
         rings = _rings(ann, width, height)
-        amodal = (geometry.normalise(ann[AMODAL_KEY], width, height)
-                  if spec.owns_shapes and AMODAL_KEY in ann else None)
+        amodal = (geometry.normalise(ann[dsf.AMODAL_KEY], width, height)
+                  if spec.owns_shapes and dsf.AMODAL_KEY in ann else None)
     except geometry.PolygonError as exc:
         return str(exc)
     score = ann.get("score") if isinstance(ann.get("score"), int | float) else None

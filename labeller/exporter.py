@@ -22,14 +22,17 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import selectinload
 from tqdm import tqdm
 
+from common.clock import utcnow
+from common.errors import TeelabError
+from common.files import write_json_atomic
+from common.status import Review, Source
 from db.models import Image, Label, ModelVersion, Shape
 from labeller import geometry, yolo
-from labeller.coco_reader import AMODAL_KEY, task_order
-from labeller.records import HUMAN_STATUSES, ShapeRecord, model_version_names, shape_records
-from labeller.shapes import utcnow
+from labeller.coco_reader import task_order
+from labeller.grasp_export import grasp_annotations, grasp_document_categories
+from labeller.records import ShapeRecord, model_version_names, shape_records
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 BATCH = 500
 
@@ -113,8 +116,8 @@ def _fresh_folder(out: Path) -> Iterator[Path]:
 
 
 def _keep(label, reviewed_only: bool) -> bool:
-    return label is not None and (label.status in HUMAN_STATUSES if reviewed_only
-                                  else label.status != "rejected")
+    return label is not None and (label.status in Review.BY_PERSON if reviewed_only
+                                  else label.status != Review.REJECTED)
 
 
 def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
@@ -134,7 +137,7 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
             if not _keep(label, reviewed_only):
                 if label is not None:
                     report.left_out[f"{spec.name}: {label.status}"] += 1
-                    if label.status == "proposed" and open_tasks is not None:
+                    if label.status == Review.PROPOSED and open_tasks is not None:
                         open_tasks.add(spec.name)
                 continue
             if not spec.owns_shapes and shape.id not in written[owner]:
@@ -154,10 +157,10 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
             if spec.parent:
                 ann["garment_id"] = shape.parent_id
             if spec.owns_shapes and shape.amodal_polygon:
-                ann[AMODAL_KEY] = [[round(v, 2) for v in ring] for ring in shape.amodal_polygon]
-            if label.source == "model" and label.score is not None:
+                ann[dsf.AMODAL_KEY] = [[round(v, 2) for v in ring] for ring in shape.amodal_polygon]
+            if label.source == Source.MODEL and label.score is not None:
                 ann["score"] = round(label.score, 4)
-            if label.status == "proposed" and label.model_version:
+            if label.status == Review.PROPOSED and label.model_version:
                 ann["model_version"] = label.model_version
             ann.update({k: v for k, v in label.extra.items() if k not in ann})
             result[spec.name].append(ann)
@@ -231,6 +234,12 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
     for (image, shapes, labelled, extras), name in bar:
         open_tasks: set[str] = set()
         anns = _annotations(ws, image, shapes, reviewed_only, report, open_tasks)
+        if fmt == "coco":  # grasp points are COCO keypoints; YOLO-seg has no file for them
+            garment = ws.schema.garment_task
+            written = {a["id"]: a for a in anns.get(garment.name, [])} if garment else {}
+            grasps = grasp_annotations(ws, shapes, written, reviewed_only, report, open_tasks)
+            if grasps:
+                anns[ws.grasp_task.name] = grasps
         if reviewed_only:
             labelled = {task: flag and task not in open_tasks for task, flag in labelled.items()}
         for task, items in anns.items():
@@ -240,7 +249,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
                     proposals[ann["model_version"]][task].append(ann["id"])
         if fmt == "coco":
             _copy(ws.media_path(image), out / dsf.IMAGES_DIR / name, link_media)
-            for spec in ws.schema.tasks:
+            for spec in (*ws.schema.tasks, ws.grasp_task):
                 entry = {"id": image.id, "file_name": name, "width": image.width,
                          "height": image.height}
                 if image.split:
@@ -256,11 +265,17 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
                               link_media)
         report.images += 1
     if fmt == "coco":
-        for spec in ws.schema.tasks:
-            dsf.write_json_atomic(dsf.task_file(out, spec.name), dsf.coco_document(
+        # grasp.json only where the store holds grasps to write: it is derived, not a task.
+        grasps = (ws.grasp_task,) if coco_anns[ws.grasp_task.name] else ()
+        for spec in (*ws.schema.tasks, *grasps):
+            doc = dsf.coco_document(
                 coco_images[spec.name], coco_anns[spec.name], spec.classes,
                 info={"description": f"teelab export, task {spec.name}",
-                      "date_created": utcnow().isoformat(timespec="seconds")}))
+                      "date_created": utcnow().isoformat(timespec="seconds")})
+            if spec is ws.grasp_task:
+                doc["categories"] = grasp_document_categories(ws)
+                doc["info"]["kind"] = spec.type
+            write_json_atomic(dsf.task_file(out, spec.name), doc)
     else:
         for task, splits in yolo_splits.items():
             spec = ws.schema.task(task)
@@ -271,7 +286,7 @@ def _write(ws: Workspace, out: Path, fmt: str, reviewed_only: bool,
             root = final / task if final is not None else None
             (folder / "data.yaml").write_text(yolo.data_yaml(list(spec.classes), needed, root),
                                               encoding="utf-8")
-    dsf.write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
+    write_json_atomic(out / "export.json", _export_json(ws, report, reviewed_only, proposals))
 
 
 def _copy(src: Path, dst: Path, link: bool = False) -> None:

@@ -17,59 +17,30 @@ first), at least ``margin`` times the garment's size from its edge.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from labeller import grasp_geometry as geo
-from model.errors import TeelabError
 
-PROFILE_FILE = Path(__file__).resolve().parents[1] / "static" / "schema" / "grasp-tshirt.json"
-WORKSPACE_PROFILE = "grasp-profile.json"
-TAKES = {"centre": 1, "peak": 1, "ends": 2, "far-corners": 2}
-FALLBACKS = {"halves-top": 1, "axis-top": 1, "peak": 1, "extremes": 2, "far-corners": 2}
+# The profile's own module (no NumPy or OpenCV: every Workspace.open reads the profile);
+# its names stay importable from here.
+from labeller.grasp_profile import (  # noqa: F401
+    FALLBACKS,
+    PROFILE_FILE,
+    TAKES,
+    WORKSPACE_PROFILE,
+    Action,
+    GraspProfile,
+    Rule,
+    grasp_categories,
+    load_profile,
+    parse_profile,
+)
+from model.instance_match import match_instances
+
 MIN_PIXELS = 9  # a visible region smaller than this gives no grasp
 PART_FLOOR = 0.05  # parts under this score are not even named as seen-but-unsure
-
-
-@dataclass(frozen=True)
-class Rule:
-    states: tuple[str, ...]
-    part: str
-    take: str
-    fallback: str
-
-
-@dataclass(frozen=True)
-class Action:
-    name: str
-    points: int
-    layers: tuple[str, ...]
-    rules: tuple[Rule, ...]
-
-    def rule_for(self, state: str) -> Rule | None:
-        return next((r for r in self.rules if state in r.states), None)
-
-
-@dataclass(frozen=True)
-class GraspProfile:
-    name: str
-    margin: float
-    min_part_score: float
-    actions: tuple[Action, ...]
-    min_garment_score: float = 0.25  # model instances under this are not garments to grasp
-
-    def action(self, name: str) -> Action:
-        for action in self.actions:
-            if action.name == name:
-                return action
-        raise TeelabError(f"unknown grasp action {name!r}; known: {', '.join(self.names)}")
-
-    @property
-    def names(self) -> list[str]:
-        return [a.name for a in self.actions]
 
 
 @dataclass
@@ -93,6 +64,17 @@ class Garment:
 
 
 @dataclass
+class MaskInstance:
+    """An instance as :func:`garments_from_predictions` reads it, where it comes from a
+    file or the store rather than the Predictor: class, score, box (x1, y1, x2, y2), mask."""
+
+    class_name: str
+    score: float
+    box: tuple[float, float, float, float]
+    mask: np.ndarray
+
+
+@dataclass
 class Proposal:
     action: str
     points: list[tuple[float, float]]
@@ -104,60 +86,6 @@ class Proposal:
     def to_json(self) -> dict:
         return {"points": [[round(x, 2), round(y, 2)] for x, y in self.points],
                 "garment_id": int(self.garment_id), "score": round(float(self.score), 6), "rule": self.rule}
-
-
-def _rule(data: dict, where: str) -> Rule:
-    try:
-        rule = Rule(tuple(data["states"]), str(data["part"]), str(data["take"]), str(data["fallback"]))
-    except (KeyError, TypeError) as exc:
-        raise TeelabError(f"{where}: a rule needs states, part, take and fallback ({exc})") from None
-    if rule.take not in TAKES:
-        raise TeelabError(f"{where}: take {rule.take!r} is not one of {', '.join(TAKES)}")
-    if rule.fallback not in FALLBACKS:
-        raise TeelabError(f"{where}: fallback {rule.fallback!r} is not one of {', '.join(FALLBACKS)}")
-    if TAKES[rule.take] != FALLBACKS[rule.fallback]:
-        raise TeelabError(f"{where}: take {rule.take!r} and fallback {rule.fallback!r} give different "
-                          "numbers of points")
-    return rule
-
-
-def parse_profile(data: dict, where: str) -> GraspProfile:
-    """A profile from its JSON; anything malformed is a one-line TeelabError naming ``where``."""
-    if not isinstance(data, dict) or not isinstance(data.get("actions"), list):
-        raise TeelabError(f"{where}: a grasp profile is an object with a list of actions")
-    actions = []
-    for entry in data["actions"]:
-        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
-            raise TeelabError(f"{where}: every action needs a name")
-        at = f"{where}: action {entry['name']!r}"
-        rules = tuple(_rule(r, at) for r in entry.get("rules", []) if isinstance(r, dict))
-        try:
-            points = int(entry.get("points", 1))
-        except (TypeError, ValueError):
-            raise TeelabError(f"{at}: points is a whole number") from None
-        if any(TAKES[r.take] != points for r in rules):
-            raise TeelabError(f"{at}: every rule must give {points} point(s)")
-        actions.append(Action(entry["name"], points, tuple(entry.get("layers", ["top"])), rules))
-    try:
-        numbers = [float(data.get(key, default)) for key, default in
-                   (("margin", 0.03), ("min_part_score", 0.25), ("min_garment_score", 0.25))]
-    except (TypeError, ValueError):
-        raise TeelabError(f"{where}: margin, min_part_score and min_garment_score are numbers") from None
-    return GraspProfile(str(data.get("profile", "custom")), numbers[0], numbers[1], tuple(actions), numbers[2])
-
-
-def load_profile(path: Path | None = None, workspace: Path | None = None) -> GraspProfile:
-    """``path``, else the workspace's ``grasp-profile.json`` if it has one, else the shipped profile."""
-    if path is None and workspace is not None and (Path(workspace) / WORKSPACE_PROFILE).is_file():
-        path = Path(workspace) / WORKSPACE_PROFILE
-    path = Path(path or PROFILE_FILE)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise TeelabError(f"{path}: cannot read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise TeelabError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
-    return parse_profile(data, str(path))
 
 
 def as_garment(item: Garment | dict) -> Garment:
@@ -233,10 +161,10 @@ def _best_part(garment: Garment, name: str, frame: _Frame, min_score: float) -> 
     return None
 
 
-def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray], garment: Garment,
+def _fallback(rule: Rule, frame: _Frame, found: list[np.ndarray], garment: Garment,
               profile: GraspProfile) -> tuple[list[np.ndarray | None] | None, list[Part], str]:
-    """(points, parts used, what they came from) of a fallback."""
-    region = frame.region
+    """(points, parts used, what they came from) of a rule's fallback."""
+    region, fallback = frame.region, rule.fallback
     if fallback == "halves-top":
         halves = [_best_part(garment, n, frame, profile.min_part_score) for n in ("top-half", "bottom-half")]
         if all(halves):
@@ -244,7 +172,7 @@ def _fallback(fallback: str, frame: _Frame, found: list[np.ndarray], garment: Ga
             return [geo.beyond(top_mask, bottom_mask)], [top, bottom], "halves-top of top-half and bottom-half"
         fallback = "axis-top"
     if fallback == "axis-top":
-        return [geo.axis_top(region)], [], "axis-top of garment mask"
+        return [geo.axis_top(region, rule.step)], [], "axis-top of garment mask"
     if fallback == "peak":
         return [geo.peak(region)], [], "peak of garment mask"
     if fallback == "extremes" and found:  # one sleeve seen: the other end lies across from it
@@ -279,7 +207,7 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     else:
         why = f"no visible {rule.part}"
     found = [m for _, m in usable] if rule.fallback == "extremes" else []
-    points, used, source = _fallback(rule.fallback, frame, found, garment, profile)
+    points, used, source = _fallback(rule, frame, found, garment, profile)
     placed = frame.place(points or [None])
     if placed is None:
         return None
@@ -300,7 +228,8 @@ def propose(garments: list[Garment | dict], profile: GraspProfile, action: str,
     proposals = []
     for garment, region in zip(items, regions, strict=True):
         rule = act.rule_for(garment.state)
-        if rule is None or garment.layer not in act.layers or np.count_nonzero(region) < MIN_PIXELS:
+        if rule is None or garment.layer not in act.layers or garment.layer_score < profile.min_layer_score \
+                or np.count_nonzero(region) < MIN_PIXELS:
             continue
         proposal = _propose_one(garment, region, rule, act, profile, fallback)
         if proposal is not None:
@@ -315,8 +244,6 @@ def garments_from_predictions(per_task: dict, min_score: float = 0.25, min_part:
     ``min_score``, and the parts scored at least ``min_part`` lying mostly inside it (the
     rules judge a part's score themselves). A garment whose mask lies mostly inside a
     better-scored one is the same cloth under another class and is dropped."""
-    from model.predictor import match_instances
-
     def sure(task: str) -> list:
         floor = min_part if task == "parts" else min_score
         return sorted((i for i in per_task.get(task, []) if i.score >= floor), key=lambda i: -i.score)

@@ -18,29 +18,26 @@ every annotation), so ``eval --weights`` and ``eval --predictions`` score the sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from itertools import permutations
 from pathlib import Path
 
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from labeller.grasp import GraspProfile, Proposal, garments_from_predictions, load_profile, propose
-from model import dataset_folder as df
-from model.errors import TeelabError
+from common.errors import TeelabError
+from common.files import read_json
+from labeller.grasp import (
+    GraspProfile,
+    MaskInstance,
+    Proposal,
+    garments_from_predictions,
+    load_profile,
+    propose,
+)
+from model.data import dataset_folder as df
 
 PCK_SHARE = 0.05
 MODES = {"with_fallback": True, "parts_only": False}
-
-
-@dataclass
-class _Shape:
-    """A predictions-file annotation as the grasp rules read an instance."""
-
-    class_name: str
-    score: float
-    box: tuple[float, float, float, float]
-    mask: np.ndarray
 
 
 def _mask(segmentation, height: int, width: int) -> np.ndarray:
@@ -63,7 +60,7 @@ def _by_image(doc: dict) -> tuple[dict[str, dict], dict[int, list[dict]]]:
     return images, anns
 
 
-def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[_Shape]:
+def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[MaskInstance]:
     names = {c["id"]: c["name"] for c in doc.get("categories", [])}
     h, w = int(image["height"]), int(image["width"])
     out = []
@@ -71,7 +68,7 @@ def _instances(doc: dict, image: dict, anns: dict[int, list[dict]]) -> list[_Sha
         if not ann.get("segmentation"):
             continue
         x, y, bw, bh = ann["bbox"]
-        out.append(_Shape(names.get(ann["category_id"], "?"), float(ann.get("score", 1.0)),
+        out.append(MaskInstance(names.get(ann["category_id"], "?"), float(ann.get("score", 1.0)),
                           (x, y, x + bw, y + bh), _mask(ann["segmentation"], h, w)))
     return out
 
@@ -127,14 +124,14 @@ def evaluate_grasp(data: Path, predictions: Path, split: str | None = "val",
                    profile: GraspProfile | None = None) -> dict:
     """PCK and the wrong and occluded shares per action, for the images both folders list."""
     data, predictions = Path(data), Path(predictions)
-    grasp_doc = df.read_json(df.task_file(data, df.GRASP_TASK))
+    grasp_doc = read_json(df.task_file(data, df.GRASP_TASK))
     profile = profile or load_profile()
     actions = {c["id"]: c["name"] for c in grasp_doc.get("categories", [])}
     unknown = sorted(set(actions.values()) - set(profile.names))
     if unknown:
         raise TeelabError(f"{data}/grasp.json: actions {', '.join(unknown)} are not in the grasp profile")
-    gt_state, gt_layer = (df.read_json(df.task_file(data, t)) for t in ("state", "layer"))
-    pred = {t: df.read_json(df.task_file(predictions, t)) for t in ("state", "layer", "parts")
+    gt_state, gt_layer = (read_json(df.task_file(data, t)) for t in ("state", "layer"))
+    pred = {t: read_json(df.task_file(predictions, t)) for t in ("state", "layer", "parts")
             if df.task_file(predictions, t).is_file()}
     if "state" not in pred:
         raise TeelabError(f"{predictions}: no state.json to build grasp proposals from")

@@ -16,13 +16,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from common.errors import TeelabError
 from db.models import Shape
 from labeller import geometry, mask_ops, separate
 from labeller.edits import EditResult, _Edit, _reject_shape, _run
 from labeller.records import load_shapes
 from labeller.shapes import new_label, new_shape
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 Point = tuple[float, float]
 

@@ -23,12 +23,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import TeelabError
+from common.files import read_json
+from common.status import Review
 from labeller import edits, geometry
 from labeller.records import ImageRecord, ShapeRecord, load_image
 from labeller.schema import TaskDef
 from labeller.workspace import Workspace
-from model import dataset_folder as df
-from model.errors import TeelabError
+from model.data import dataset_folder as df
 
 ACCEPT_IOU = 0.85
 MEET_IOU = 0.3
@@ -54,7 +56,7 @@ def read_truth(folder: Path, ws: Workspace) -> dict[str, Truth]:
     """File name -> :class:`Truth` of every image in a dataset folder, for ``ws``'s schema."""
     folder = Path(folder)
     present = df.check_dataset_folder(folder)
-    docs = {t.name: df.read_json(df.task_file(folder, t.name)) for t in ws.schema.tasks if t.name in present}
+    docs = {t.name: read_json(df.task_file(folder, t.name)) for t in ws.schema.tasks if t.name in present}
     truths: dict[str, Truth] = {}
     for task in ws.schema.tasks:
         if not task.owns_shapes or task.name not in docs:
@@ -127,7 +129,7 @@ class SimulatedAnnotator:
                 matched[(task.name, true.ann_id)] = shape.id
                 self._keep(shape, true)
         for shape in open_shapes:  # proposals that meet nothing true
-            if load_image(self.ws, record.id).shape(shape.id).status != "rejected":
+            if load_image(self.ws, record.id).shape(shape.id).status != Review.REJECTED:
                 self._do("reject", edits.reject, shape.id)
 
     def _draw(self, task: TaskDef, true: TrueShape, parent_id: int | None) -> edits.EditResult:
@@ -145,7 +147,7 @@ class SimulatedAnnotator:
             if shape.class_of(task) != class_name:
                 self._do("fix_class", edits.relabel, shape.id, task, class_name)
         for task, label in shape.labels.items():  # a label the truth does not have (a table's layer)
-            if task not in true.classes and label.status != "rejected":
+            if task not in true.classes and label.status != Review.REJECTED:
                 self._do("fix_class", edits.reject, shape.id, task)
 
 

@@ -10,13 +10,18 @@ import torch
 from pycocotools import mask as mask_utils
 from tqdm import tqdm
 
-from model.box_ops import pairwise_iou
-from model.errors import TeelabError
-from model.fuse import inference_input, inference_model
-from model.letterbox import boxes_to_original, letterbox, points_to_original
+from common.errors import TeelabError
+from model.data.letterbox import boxes_to_original, letterbox, points_to_original
 from model.mask_crops import MaskCrop, largest_outline
-from model.postprocess import Detections, box_mask_crops, decode_mask_crops, select_detections
-from model.tasks import TaskSpec
+from model.net.fuse import inference_input, inference_model
+from model.net.tasks import TaskSpec
+from model.postprocess import (
+    Detections,
+    box_mask_crops,
+    decode_mask_crops,
+    detections_at,
+    select_detections,
+)
 
 
 class Instance:
@@ -80,54 +85,49 @@ def _as_bgr(image: np.ndarray, index: int) -> np.ndarray:
     return image
 
 
-def match_instances(instances: list[Instance], targets: list[Instance],
-                    min_iou: float = 0.5) -> list[int | None]:
-    """For each of ``instances`` (e.g. ``layer``), the index of the ``targets`` instance
-    (e.g. ``state``) that shows the same shape, or None.
-
-    One to one, greedily from the highest box IoU down; pairs under ``min_iou`` stay apart.
-    """
-    matches: list[int | None] = [None] * len(instances)
-    if not instances or not targets:
-        return matches
-    iou = pairwise_iou(torch.tensor([i.box for i in instances]), torch.tensor([t.box for t in targets]))
-    while True:
-        best = int(iou.argmax())
-        row, col = divmod(best, iou.shape[1])
-        if iou[row, col] < min_iou:
-            return matches
-        matches[row] = col
-        iou[row, :] = -1.0
-        iou[:, col] = -1.0
-
-
 class Predictor:
     """Letterboxes, batches, runs the model under inference mode and post-processes.
 
-    ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors) or a
-    model with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
+    ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors), an
+    exported ``NAME.onnx`` (run by onnxruntime, see :mod:`model.onnx_network`) or a model
+    with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
+    ``shared_shapes``: tasks on one shared-geometry branch take their first task's kept
+    anchors (the default; see :meth:`_select`); False runs each task's own NMS, as with
+    separate branches, for comparison.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
                  imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
-                 max_det: int = 300, batch_size: int = 8, agnostic: bool = False) -> None:
+                 max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
+                 shared_shapes: bool = True) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
+        onnx = not given and Path(checkpoint_or_model).suffix == ".onnx"
         if given:
             model = checkpoint_or_model
+        elif onnx:
+            from model.onnx_network import OnnxNetwork
+            model = OnnxNetwork(checkpoint_or_model, device)
+            meta = model.meta
         else:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
         self.imgsz = int(imgsz or meta.get("imgsz") or getattr(model, "imgsz", None) or 640)
         if self.imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {self.imgsz}")
+        if onnx and self.imgsz != model.imgsz:
+            raise TeelabError(f"{checkpoint_or_model} was exported at {model.imgsz} px; "
+                              f"it cannot run at {self.imgsz}")
         self.device = torch.device(device)
-        # A model handed in (e.g. by the training loop's validation) is folded as a copy.
-        self.model = inference_model(model, self.device, in_place=not given)
+        # A model handed in (e.g. by the training loop's validation) is folded as a copy;
+        # an ONNX graph was folded when it was exported.
+        self.model = model if onnx else inference_model(model, self.device, in_place=not given)
         self.specs: dict[str, TaskSpec] = dict(model.specs)
         self.meta = meta
         self.conf, self.iou, self.max_det = conf, iou, max_det
         self.batch_size, self.agnostic = batch_size, agnostic
+        groups = getattr(model, "shared_geometry", []) if shared_shapes else []
+        self.follows = {task: group[0] for group in groups for task in group[1:]}
 
     def predict(self, images: np.ndarray | list[np.ndarray], tasks: list[str] | None = None,
                 progress: bool = False) -> list[dict[str, list[Instance]]]:
@@ -152,14 +152,26 @@ class Predictor:
         with torch.inference_mode():
             outputs = self.model(inputs, tasks=tasks) if tasks else self.model(inputs)
             per_image: list[dict[str, list[Instance]]] = [{} for _ in images]
-            for task, output in outputs.items():
-                kept = select_detections(output, self.conf, self.iou, self.max_det, self.agnostic)
+            for task, kept in self._select(outputs).items():
+                output = outputs[task]
                 for i, detections in enumerate(kept):
                     _, ratio, pad = prepared[i]
                     proto = output["proto"][i] if "proto" in output else None
                     per_image[i][task] = self._instances(
                         self.specs[task], detections, proto, images[i].shape[:2], ratio, pad)
         return per_image
+
+    def _select(self, outputs: dict[str, dict]) -> dict[str, list[Detections]]:
+        """Per task, each image's detections. Tasks that share one instance branch keep the
+        anchors their first task keeps (its NMS decides the shapes; the others give their
+        classes and scores there), so they never propose different shapes for a garment."""
+        follows = {task: lead for task, lead in self.follows.items()
+                   if task in outputs and lead in outputs}
+        kept = {task: select_detections(output, self.conf, self.iou, self.max_det, self.agnostic)
+                for task, output in outputs.items() if task not in follows}
+        kept.update({task: detections_at(outputs[task], kept[lead], self.conf)
+                     for task, lead in follows.items()})
+        return {task: kept[task] for task in outputs}
 
     def _instances(self, spec: TaskSpec, detections: Detections, proto: torch.Tensor | None,
                    orig_shape: tuple[int, int], ratio: float, pad: tuple[int, int]

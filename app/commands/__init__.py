@@ -1,6 +1,6 @@
 """One module per ``teelab`` sub-command: ``add_arguments(parser)`` and ``run(args) -> int``."""
 
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 COMMANDS: dict[str, str] = {
     "synth": "write a synthetic dataset folder of t-shirt scenes",
@@ -12,7 +12,8 @@ COMMANDS: dict[str, str] = {
     "bench": "time single-task models against one multi-task model",
     "info": "parameters and GFLOPs of a model, per backbone, neck and head",
     "compose": "build a multi-task checkpoint from single-task ones",
-    "experiment": "re-run the seed paper's comparisons on a dataset",
+    "export-model": "write a checkpoint as an ONNX model (all tasks, batch dynamic)",
+    "experiment": "re-run the seed paper's comparisons, or shared geometry against separate branches",
     "models": "list model versions, or promote one",
     "serve": "start the labelling UI",
     "demo": "create a demo workspace, pre-annotate it and serve it",

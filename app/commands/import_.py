@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from app.commands.workspace_args import add_workspace_arguments
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 if TYPE_CHECKING:
     from labeller.importer import ImportReport
@@ -27,11 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labeller.importer import import_source
-    from labeller.workspace import Workspace
+    from labeller.opening import open_workspace
 
     if not args.src.is_dir():
         raise TeelabError(f"{args.src}: no such folder")
-    with Workspace.open_or_create(args.workspace, args.db) as ws:
+    with open_workspace(args.workspace, args.db, create=True) as ws:
         report = import_source(ws, args.src, args.format, task=args.task, split=args.split)
     if args.json:
         print(json.dumps(report.to_json(), indent=2))

@@ -11,10 +11,16 @@ import json
 import time
 from pathlib import Path
 
-from app.argtypes import add_prediction_arguments, comma_list, image_size, positive_int
+from app.argtypes import (
+    add_prediction_arguments,
+    comma_list,
+    image_size,
+    positive_int,
+    predictor_from_args,
+)
 from app.console import data_warnings_on_stderr
-from model import dataset_folder as df
-from model.errors import TeelabError
+from common.errors import TeelabError
+from model.data import dataset_folder as df
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -22,7 +28,7 @@ IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", type=Path, metavar="SRC", help="folder of images (or a dataset folder)")
     p.add_argument("--weights", type=Path, required=True, metavar="CKPT",
-                   help="checkpoint: NAME.safetensors beside NAME.json")
+                   help="checkpoint: NAME.safetensors beside NAME.json, or NAME.onnx from export-model")
     p.add_argument("--out", type=Path, required=True,
                    help="predictions folder to write (with --grasp: a JSON-lines file)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
@@ -58,22 +64,6 @@ def check_out(out: Path, force: bool) -> None:
         raise TeelabError(f"{out}: folder is not empty (use --force to write into it)")
 
 
-def predictor_from_args(args: argparse.Namespace):
-    """The Predictor that ``--weights``, ``--conf`` and the like ask for (``eval`` too);
-    a task named by ``--tasks`` that the checkpoint lacks is a one-line error."""
-    from model.predictor import Predictor
-    from model.threads import apply_thread_policy
-
-    apply_thread_policy(args.threads)
-    predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
-                          iou=args.iou, max_det=args.max_det)
-    missing = [t for t in (args.tasks or []) if t not in predictor.specs]
-    if missing:
-        raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "
-                          f"(it has: {', '.join(predictor.specs)})")
-    return predictor
-
-
 def run(args: argparse.Namespace) -> int:
     folder = image_folder(args.src)
     paths = list_images(folder)
@@ -88,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     from tqdm import tqdm
 
-    from model.data_index import warn_skipped
-    from model.evaluate import PredictionCollector, write_documents
+    from model.data.data_index import warn_skipped
+    from model.eval.evaluate import PredictionCollector, write_documents
     predictor = predictor_from_args(args)
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]
     collector = PredictionCollector(specs, {

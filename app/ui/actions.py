@@ -49,6 +49,12 @@ class Action(StrEnum):
     BRUSH_SMALLER = "brush_smaller"
     STROKE = "stroke"
     SEPARATE_TOOL = "separate_tool"
+    # grasp points
+    NEXT_GRASP = "next_grasp"
+    ACCEPT_GRASP = "accept_grasp"
+    REJECT_GRASP = "reject_grasp"
+    MOVE_GRASP = "move_grasp"
+    TOGGLE_GRASPS = "toggle_grasps"
     REDO = "redo"
     # the view
     CYCLE_TASK = "cycle_task"

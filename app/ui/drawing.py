@@ -7,8 +7,8 @@ import numpy as np
 
 from app.ui.imaging import Display, pick, render_id_map
 from app.ui.views import ImageView
+from common.errors import TeelabError
 from labeller.grabcut import box_to_mask, mask_polygon
-from model.errors import TeelabError
 
 
 def nearest_on_edges(ring: np.ndarray, x: float, y: float) -> tuple[int, np.ndarray, float]:

@@ -55,13 +55,17 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey(Action.SEND_DOWN, "pagedown",
            "Send the selected garment one down (it loses what the one above covers)"),
     Hotkey(Action.SPLIT_TOOL, "K", "Split: click points across the selection, Enter cuts"),
-    Hotkey(Action.MERGE, "M", "Merge the second selection (Shift+click it) into the selection"),
-    Hotkey(Action.BRUSH_TOOL, "G", "Brush: drag to add to the selection"),
-    Hotkey(Action.ERASER_TOOL, "V", "Eraser: drag to take away from the selection"),
+    Hotkey(Action.MERGE, "U", "Merge the second selection (Shift+click it) into the selection"),
+    Hotkey(Action.BRUSH_TOOL, "V", "Brush: drag to add to the selection"),
+    Hotkey(Action.ERASER_TOOL, "V", "Eraser: drag to take away from the selection", "shift"),
     Hotkey(Action.BRUSH_BIGGER, "R", "Bigger brush"),
     Hotkey(Action.BRUSH_SMALLER, "R", "Smaller brush", "shift"),
     Hotkey(Action.SEPARATE_TOOL, "I",
            "Separate: click inside one garment of a blob to cut it out"),
+    Hotkey(Action.NEXT_GRASP, "J", "Select the next grasp marker"),
+    Hotkey(Action.ACCEPT_GRASP, "G", "Accept the selected grasp marker"),
+    Hotkey(Action.REJECT_GRASP, "G", "Reject the selected grasp marker", "shift"),
+    Hotkey(Action.TOGGLE_GRASPS, "M", "Show or hide the grasp markers"),
     Hotkey(Action.TOGGLE_OVERLAY, "O", "Show or hide the overlay"),
     Hotkey(Action.FIT_VIEW, "F", "Fit the image in the view"),
     Hotkey(Action.SHOW_HELP, "H", "This help"),
@@ -100,8 +104,10 @@ def help_markdown() -> str:
         rows.append(f"| {hotkey.shown} | {hotkey.label} |")
     mouse = ("Click: select the top-most shape. Drag a red vertex: move it. Shift+click near "
              "an edge: add a vertex there; Shift+click another shape: select it as the "
-             "second (for M). With the brush or eraser on (G, V), a left-drag is a stroke, "
-             "applied on release. Right-drag: pan. Wheel: zoom. Ctrl+K: every command.")
+             "second (for U). With the brush or eraser on (V, Shift+V), a left-drag is a "
+             "stroke, applied on release. Click a grasp marker (a diamond with its action's "
+             "name) to select it and the shape under it; drag it to move its point. "
+             "Right-drag: pan. Wheel: zoom. Ctrl+K: every command.")
     return "| key | does |\n|---|---|\n" + "\n".join(rows) + f"\n\n{mouse}"
 
 

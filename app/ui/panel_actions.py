@@ -14,9 +14,9 @@ from app import retrain
 from app.ui.export_panel import ExportPanel, result_markdown
 from app.ui.model_panel import ModelPanel, model_unusable
 from app.ui.text import as_text
+from common.errors import TeelabError
 from labeller import exporter, versions
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 EXPORTS = "exports"
 

@@ -14,8 +14,8 @@ from enum import StrEnum
 from app.ui.screen import Screen
 from app.ui.shape_actions import ShapeActions
 from app.ui.views import Notice
+from common.errors import TeelabError
 from labeller import pile_edits
-from model.errors import TeelabError
 
 RADIUS_SHARE = 0.015  # a new brush's radius, as a share of the image's longer side
 RADIUS_STEP = 1.4     # one press of R (or Shift+R) grows (or shrinks) the brush this much
@@ -118,7 +118,7 @@ class PileTools:
         view = self.screen.view
         self.screen.canvas.show_partner(view.shape(shape_id) if view and shape_id else None)
         if shape_id is not None:
-            self.screen.notify(Notice("Second selection", f"#{shape_id}: M merges it into "
+            self.screen.notify(Notice("Second selection", f"#{shape_id}: U merges it into "
                                                           f"#{self.screen.selected}."))
 
     # -- the edits -----------------------------------------------------------------------
@@ -136,7 +136,7 @@ class PileTools:
     def merge(self) -> None:
         shape = self.screen.need_selection()
         if self.partner is None:
-            raise TeelabError("merge: shift+click a second shape, then press M")
+            raise TeelabError("merge: shift+click a second shape, then press U")
         self.shapes.edit(pile_edits.merge_shapes, shape.shape_id, self.partner)
         self.reset()
 

@@ -18,25 +18,27 @@ from app.ui import store_views
 from app.ui.canvas import Canvas
 from app.ui.drawing import DrawMode
 from app.ui.flush import send_apart
+from app.ui.grasp_markers import GraspMarkers
 from app.ui.imaging import overlay_frame, pick, render_id_map, render_overlay
 from app.ui.instances import InstancePanel
-from app.ui.queue import QueuePanel
+from app.ui.queue_panel import QueuePanel
 from app.ui.text import as_text
 from app.ui.views import ImageView, Notice, ShapeView
+from common.errors import TeelabError
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 
 class Screen:
     def __init__(self, *, ws: Workspace, layout: store_views.TaskLayout,
                  pixels: store_views.PixelCache, client: viser.ClientHandle, user: str,
                  canvas: Canvas, instances: InstancePanel, queue_panel: QueuePanel,
-                 header: viser.GuiMarkdownHandle,
+                 grasps: GraspMarkers, header: viser.GuiMarkdownHandle,
                  progress: Callable[[], Mapping[str, tuple[int, int]]],
                  event_loop: asyncio.AbstractEventLoop | None) -> None:
         self.ws, self.layout, self.pixels = ws, layout, pixels
         self.client, self.user = client, user
         self.canvas, self.instances, self.queue_panel = canvas, instances, queue_panel
+        self.grasps = grasps
         self.header, self.progress, self.event_loop = header, progress, event_loop
         self.view: ImageView | None = None
         self.task = layout.view_tasks[0]
@@ -101,6 +103,7 @@ class Screen:
                 self.canvas.show_image(view)
             self.canvas.set_overlay(overlay)
             self.show_selection()
+            self.grasps.show(view)
 
     # -- the selection -------------------------------------------------------------------
     @property

@@ -8,7 +8,7 @@ from the store (a stale edit, an image someone else holds, bad input) into a
 notification.
 
 The pieces it wires are plain: :class:`~app.ui.screen.Screen` shows, the
-:class:`~app.ui.queue.QueueWalker` says which image comes next, and
+:class:`~app.ui.queue_panel.QueueWalker` says which image comes next, and
 :class:`~app.ui.shape_actions.ShapeActions` changes the image through ``labeller.edits``.
 """
 
@@ -27,16 +27,17 @@ from app.ui import auth, panel_actions
 from app.ui.actions import Action
 from app.ui.canvas import Canvas
 from app.ui.export_panel import ExportPanel
+from app.ui.grasp_markers import GraspMarkers
 from app.ui.hotkeys import Hotkey, register_hotkeys, show_help
 from app.ui.instances import InstancePanel
 from app.ui.model_panel import ModelPanel
 from app.ui.pile_tools import RADIUS_STEP, PileTools, Tool
-from app.ui.queue import Move, QueuePanel, QueueWalker
+from app.ui.queue_panel import Move, QueuePanel, QueueWalker
 from app.ui.screen import Screen
 from app.ui.shape_actions import ShapeActions
 from app.ui.views import ALL_TASKS, Notice
+from common.errors import TeelabError
 from labeller import edits, locks
-from model.errors import TeelabError
 
 TRACE = bool(os.environ.get("TEELAB_UI_TRACE"))  # print each action's server time
 
@@ -67,10 +68,11 @@ class AnnotatorSession:
         self.export_panel = ExportPanel(gui, self.act)
         canvas = Canvas(self.client, partial(self.act, Action.CLICK),
                         partial(self.act, Action.MOVE_VERTEX), partial(self.act, Action.STROKE))
+        grasps = GraspMarkers(self.client, canvas, hub.ws.grasp_task.classes, self.act)
         self.screen = Screen(ws=hub.ws, layout=hub.layout, pixels=hub.pixels,
                              client=self.client, user=self.user, canvas=canvas,
-                             instances=instances, queue_panel=queue_panel, header=header,
-                             progress=hub.progress, event_loop=hub.event_loop)
+                             instances=instances, queue_panel=queue_panel, grasps=grasps,
+                             header=header, progress=hub.progress, event_loop=hub.event_loop)
         header.content = self.screen.header_text()
         self.shapes = ShapeActions(screen=self.screen, ws=hub.ws, user=self.user)
         self.tools = PileTools(screen=self.screen, shapes=self.shapes)
@@ -114,6 +116,11 @@ class AnnotatorSession:
             Action.BRUSH_SMALLER: partial(tools.resize, 1 / RADIUS_STEP),
             Action.STROKE: tools.drag,
             Action.SEPARATE_TOOL: partial(tools.start, Tool.SEPARATE),
+            Action.NEXT_GRASP: screen.grasps.select_next,
+            Action.ACCEPT_GRASP: partial(shapes.review_grasp, edits.accept),
+            Action.REJECT_GRASP: partial(shapes.review_grasp, edits.reject),
+            Action.MOVE_GRASP: shapes.move_grasp,
+            Action.TOGGLE_GRASPS: screen.grasps.toggle,
             Action.UNDO: partial(shapes.replay, edits.undo, "undo"),
             Action.REDO: partial(shapes.replay, edits.redo, "redo"),
             Action.CYCLE_TASK: self.cycle_task,
@@ -208,6 +215,9 @@ class AnnotatorSession:
             screen.vertex = vertex
             screen.show_selection()
             return
+        grasp = screen.grasps.marker_near(x, y)
+        if grasp is not None:  # the marker, and (below) the cloth under it, as everywhere
+            screen.grasps.select(grasp)
         hit = screen.shape_at(x, y)
         if self.tools.partner is not None:
             self.tools.set_partner(None)
@@ -234,6 +244,7 @@ class AnnotatorSession:
             screen.show_draft()
             return
         screen.select(None)
+        screen.grasps.select(None)
 
     # -- the view ------------------------------------------------------------------------
     def cycle_task(self) -> None:

@@ -12,9 +12,9 @@ import numpy as np
 from app.ui.drawing import flat_ring, garment_under, nearest_on_edges
 from app.ui.screen import Screen
 from app.ui.views import Notice, ShapeView
+from common.errors import TeelabError
 from labeller import edits
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 EDGE_REACH_PX = 12.0  # screen-ish distance within which a shift+click adds a vertex
 
@@ -157,6 +157,24 @@ class ShapeActions:
         if shape.shape_id not in order:
             raise TeelabError("only garments have a place in the pile")
         self.edit(edits.set_layer_order, move(order, order.index(shape.shape_id)))
+
+    # -- grasp points (app/ui/grasp_markers.py) -------------------------------------------
+    def review_grasp(self, operation: Callable) -> None:
+        """Accepts or rejects (``edits.accept`` / ``edits.reject``) the selected grasp."""
+        grasp = self.screen.grasps.selected_grasp
+        if grasp is None:
+            raise TeelabError("select a grasp marker first (click it, or press J)")
+        self.edit(operation, grasp.shape_id)
+
+    def move_grasp(self, shape_id: int, index: int, x: float, y: float) -> None:
+        view = self.screen.need_view()
+        grasp = view.grasp(shape_id)
+        if grasp is None or not 0 <= index < len(grasp.points):
+            return
+        points = grasp.points.copy()
+        points[index] = (np.clip(x, 0, view.width), np.clip(y, 0, view.height))
+        self.screen.grasps.selected = shape_id
+        self.edit(edits.move_keypoints, shape_id, points.tolist())
 
     # -- draw mode -----------------------------------------------------------------------
     def start_drawing(self) -> None:

@@ -9,13 +9,13 @@ import pytest
 
 from app.ui.actions import Action
 from app.ui.hotkeys import HOTKEYS
-from app.ui.queue import QueueWalker
+from app.ui.queue_panel import QueueWalker
+from common.errors import TeelabError
 from labeller import edits
 from labeller.importer import import_source
 from labeller.locks import lock_image
 from labeller.records import load_image
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 from tests.store_datasets import make_dataset
 
 UI = Path(__file__).resolve().parents[2] / "app" / "ui"

@@ -133,7 +133,7 @@ def test_merge_two_masks(piles):
     piles.page.mouse.click(*screen.to_screen(*points[second.id][:2]))
     piles.page.keyboard.up("Shift")
     ui.wait_text(piles.page, "Second selection")
-    ui.press(piles.page, "m")
+    ui.press(piles.page, "u")
     after = piles.store.wait_for(piles.pile, lambda r: second.id not in {s.id for s in r.shapes},
                                  timeout_s=WAIT_S)
     union = mask_of(first, record.width, record.height) | mask_of(second, record.width,
@@ -170,19 +170,18 @@ def test_brush_then_erase(piles):
     garment = max(garments(record), key=lambda g: clear_points(record)[g.id][2])
     start, end = _way_out(record, garment)
     _select(piles, screen, garment.id, start)
-    ui.press(piles.page, "g")
+    ui.press(piles.page, "v")
     ui.wait_text(piles.page, "Brush tool")
-    line = [screen.to_screen(*(np.array(start) + (np.array(end) - start) * t))
-            for t in np.linspace(0, 1, 10)]
-    ui.drag(piles.page, line)
+    (sx, sy), (ex, ey) = screen.to_screen(*start), screen.to_screen(*end)
+    ui.drag(piles.page, sx, sy, ex - sx, ey - sy)
     brushed = piles.store.wait_for(piles.pile, lambda r: r.shape(garment.id).area
                                    > garment.area + 50, timeout_s=WAIT_S)
     assert piles.store.audit(USER, piles.pile)[-1].action == "brush"
-    ui.press(piles.page, "v")
+    ui.press(piles.page, "Shift+V")
     ui.wait_text(piles.page, "Eraser tool")
     x, y = start
-    inside = [screen.to_screen(x - 12 + t * 24, y) for t in np.linspace(0, 1, 8)]
-    ui.drag(piles.page, inside)
+    (sx, sy), (ex, ey) = screen.to_screen(x - 12, y), screen.to_screen(x + 12, y)
+    ui.drag(piles.page, sx, sy, ex - sx, ey - sy)
     erased = piles.store.wait_for(piles.pile, lambda r: r.shape(garment.id).area
                                   < brushed.shape(garment.id).area - 50, timeout_s=WAIT_S)
     mask = mask_of(erased.shape(garment.id), erased.width, erased.height)

@@ -5,11 +5,13 @@ from datetime import datetime
 
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlalchemy import inspect, text
 
 from db.engine import make_engine, sqlite_url
-from db.migrate import current_revision, head_revision, upgrade
+from db.migrate import alembic_config, current_revision, head_revision, upgrade
 from db.models import Base
+from labeller.opening import open_workspace
 from labeller.summary import SUMMARY_VERSION
 from labeller.workspace import CONFIG_FILE, DB_FILE, Workspace
 from tests.store_support import db_url, new_database  # noqa: F401
@@ -29,6 +31,17 @@ def test_migrations_build_exactly_the_models(tmp_path, db_url):  # noqa: F811
     names = {ix["name"] for ix in inspect(engine).get_indexes("images")}
     assert {"ix_images_label_queue", "ix_images_error_queue",
             "ix_images_occluded_queue"} <= names
+    engine.dispose()
+
+
+def test_head_read_from_the_scripts_is_alembics_head(tmp_path):
+    assert head_revision() == ScriptDirectory.from_config(alembic_config()).get_current_head()
+    engine = make_engine(sqlite_url(tmp_path / "t.db"))
+    assert current_revision(engine) is None  # never migrated: no version table
+    upgrade(engine, "0001")
+    assert current_revision(engine) == "0001"
+    upgrade(engine)  # behind head: Alembic runs
+    assert current_revision(engine) == head_revision()
     engine.dispose()
 
 
@@ -61,14 +74,21 @@ def test_an_older_workspace_is_upgraded_when_opened(tmp_path, db_url):  # noqa: 
                s=shape, t=task, c=flat)
     engine.dispose()
 
-    with Workspace.open(path) as ws:
-        assert current_revision(ws.engine) == head_revision()
+    def stored(ws):
         with ws.engine.connect() as conn:
             row = conn.execute(text("SELECT n_shapes, n_proposed, uncertainty, summary_version "
                                     "FROM images WHERE id = :i"), {"i": image}).one()
-            classes = conn.execute(text("SELECT count(*) FROM classes")).scalar()
-    assert tuple(row) == (1, 1, 0.7, SUMMARY_VERSION)
-    assert classes == 7 + 2 + 4  # the schema's other classes and tasks were added
+            return tuple(row), conn.execute(text("SELECT count(*) FROM classes")).scalar()
+
+    # Opening only connects and migrates: the rows stay as the old release left them.
+    with Workspace.open(path) as ws:
+        assert current_revision(ws.engine) == head_revision()
+        assert stored(ws) == ((0, 0, 0.0, 0), 1)
+    # The commands' open does the upkeep.
+    with open_workspace(path) as ws:
+        # The schema's other classes and tasks were added, and the grasp profile's 3 actions.
+        assert stored(ws) == ((1, 1, 0.7, SUMMARY_VERSION), 7 + 2 + 4 + 3)
+        assert ws.catalog.class_id("parts", "sleeve")
 
 
 def test_sqlite_store_runs_in_wal_mode_with_foreign_keys(tmp_path):

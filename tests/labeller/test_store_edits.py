@@ -6,13 +6,13 @@ from datetime import timedelta
 import pytest
 from sqlalchemy import select, update
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import AuditEntry, Image
 from labeller import edits
 from labeller.importer import import_source
 from labeller.locks import ImageHeldError, StaleEditError, lock_image, release_image
 from labeller.records import load_image
-from labeller.shapes import utcnow
-from model.errors import TeelabError
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -181,7 +181,7 @@ def test_mark_reviewed_marks_every_task_labelled_and_undo_takes_it_back(workspac
     edits.mark_reviewed(workspace, "ann", image_id, added.version)
     rec = load_image(workspace, image_id)
     assert rec.status == "reviewed"
-    assert rec.labelled == {"state": True, "layer": True, "parts": True}
+    assert rec.labelled == {"state": True, "layer": True, "parts": True, "grasp": True}
     edits.undo(workspace, "ann")
     rec = load_image(workspace, image_id)
     assert rec.status == "unreviewed" and rec.labelled == {}

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
+from common.errors import TeelabError
+from common.files import write_json_atomic
 from db.models import AuditEntry
 from labeller import edits, geometry, pile_edits
 from labeller.exporter import export_store
 from labeller.importer import import_source
 from labeller.locks import StaleEditError
 from labeller.records import load_image
-from labeller.shapes import utcnow  # noqa: F401  (the store clock the edits use)
-from model import dataset_folder as dsf
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -164,7 +164,7 @@ def _amodal_dataset(root):
     for task, anns, classes in (("state", state, ["flat", "strip", "fold-2", "fold-4",
                                                   "fold-s", "stack", "table"]),
                                 ("layer", layer, ["top", "occluded"])):
-        dsf.write_json_atomic(dsf.task_file(root, task), dsf.coco_document(images, anns, classes))
+        write_json_atomic(dsf.task_file(root, task), dsf.coco_document(images, anns, classes))
     return root, a_full, b_full
 
 

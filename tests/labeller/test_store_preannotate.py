@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
+from common.files import write_json_atomic
 from db.models import AuditEntry
-from labeller import edits, geometry, import_predictions, preannotate
+from labeller import edits, geometry
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions, preannotate
 from labeller.records import load_image
 from labeller.versions import register_model_version
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
 
@@ -37,7 +39,7 @@ def predictions_folder(src, out, score: float, shift: float = 0.0):
                                    for r in ann["segmentation"]]
         for image in doc["images"]:
             image.pop("labelled", None)
-        dsf.write_json_atomic(dsf.task_file(out, task), doc)
+        write_json_atomic(dsf.task_file(out, task), doc)
     return out
 
 
@@ -59,14 +61,20 @@ def test_predictions_become_proposals_with_layers_and_parts_linked(unlabelled, t
     report = import_predictions(ws, predictions_folder(src, tmp_path / "p1", 0.8), "v1")
     assert report.stored == N and not report.refused and not report.dropped
     truth = {t: json.loads(dsf.task_file(src, t).read_text()) for t in ("state", "layer", "parts")}
-    assert dict(report.proposals) == {t: len(d["annotations"]) for t, d in truth.items()}
+    assert dict(report.proposals) == {**{t: len(d["annotations"]) for t, d in truth.items()},
+                                      "grasp": report.proposals["grasp"]}
+    assert report.proposals["grasp"] > 0  # tests/labeller/test_store_grasp.py checks them
     for image_id in ids:
         rec = load_image(ws, image_id)
         assert rec.model_version == "v1" and rec.status == "unreviewed"
         garments = {s.id: s for s in rec.shapes if s.task == "state"}
         for shape in rec.shapes:
             assert (shape.source, shape.status, shape.model_version) == ("model", "proposed", "v1")
-            assert all(lb.status == "proposed" and lb.score == 0.8 for lb in shape.labels.values())
+            # A grasp's score is the product of the scores it was built from: the garment's,
+            # its layer's and any part's, each 0.8 here.
+            scores = [0.8 ** k for k in (2, 3, 4)] if shape.task == "grasp" else [0.8]
+            assert all(lb.status == "proposed" and any(lb.score == pytest.approx(s) for s in scores)
+                       for lb in shape.labels.values()), shape
             if shape.task == "parts":
                 garment = garments[shape.parent_id]
                 assert geometry.inside_fraction(shape.polygon, garment.polygon) > 0.9

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from model.errors import TeelabError
+from common.errors import TeelabError
+from model.net.tasks import TaskSpec
 from model.predictor import Instance, Predictor
-from model.tasks import TaskSpec
 
 IMGSZ = 64
 ANCHORS = 84  # 8*8 + 4*4 + 2*2
@@ -91,8 +91,8 @@ def test_bad_input_is_refused_in_one_line():
 
 
 def test_checkpoint_path_and_model_give_the_same_instances(tmp_path):
-    from model.build import build_model
     from model.checkpoint import save_checkpoint
+    from model.net.build import build_model
 
     torch.manual_seed(0)
     specs = [TaskSpec("garment", "segment", ("flat", "strip")),
@@ -121,7 +121,7 @@ def _instance(box, score=0.9):
 
 
 def test_match_instances_is_one_to_one_by_iou():
-    from model.predictor import match_instances
+    from model.instance_match import match_instances
 
     state = [_instance([0, 0, 10, 10]), _instance([20, 0, 30, 10]), _instance([0, 20, 10, 30])]
     # Layers 1 and 2 both overlap state 0 (IoU 0.9 and 1.0): the better one gets it and

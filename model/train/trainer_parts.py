@@ -1,0 +1,227 @@
+"""What one training run holds: datasets, loader, model, loss, validation and saving.
+
+:mod:`model.train.loop` owns the loop; this module owns how a run is set up from its config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
+
+from common.errors import TeelabError
+from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
+from model.compose import add_task, set_head, share_geometry
+from model.data.augment import AugmentConfig
+from model.data.data_index import specs_from_folder
+from model.data.dataset_folder import check_dataset_folder, task_file
+from model.data.datasets import MultiTaskDataset, PartsCropDataset, make_loader
+from model.eval.evaluate import evaluate_model
+from model.net.build import build_model
+from model.net.multitask import MultiTaskModel
+from model.predictor import Predictor
+from model.train.distributed import Rank
+from model.train.multitask_loss import MultiTaskLoss
+
+# Augmentation strengths by name. "light" keeps the colours and the flip and moves shapes
+# only a little: for tiny datasets and short runs that must fit their own images.
+AUGMENT_PRESETS = {
+    "default": AugmentConfig(),
+    "light": AugmentConfig(hsv_h=0.01, hsv_s=0.3, hsv_v=0.2, scale=0.1, translate=0.05, degrees=0.0),
+    "off": AugmentConfig.off(),
+}
+VAL_CONF, VAL_IOU, VAL_MAX_DET = 0.001, 0.7, 100  # COCOeval counts 100 detections per image
+
+
+def augment_config(name: str) -> AugmentConfig:
+    if name not in AUGMENT_PRESETS:
+        raise TeelabError(f"augment must be one of {', '.join(AUGMENT_PRESETS)}, got {name!r}")
+    return AUGMENT_PRESETS[name]
+
+
+@dataclass
+class TrainingSetup:
+    """What one run trains with, opened from its config: the model, loss, loader and tasks."""
+
+    config: object
+    device: torch.device
+    rank: Rank
+    model: nn.Module  # the module being trained (DDP-wrapped under torchrun)
+    core: MultiTaskModel  # the bare model: specs, saving
+    loss: MultiTaskLoss
+    loader: DataLoader
+    sampler: DistributedSampler | None
+    parent: str | None
+    tasks: list[str]  # the tasks this run trains and validates
+    # Channels-last on a single CPU process: oneDNN's convolutions, forward and backward,
+    # were 6-9 % faster in that layout (CPU time of a 3-task step at 256 px batch 4 and
+    # 320 px batch 8). Weights are saved contiguous whatever the layout.
+    memory_format: torch.memory_format = torch.contiguous_format
+
+    @classmethod
+    def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
+        """``train_folder`` (default: ``config.data``) gives the training split; validation is
+        always ``config.data``'s ``val`` split."""
+        present = check_dataset_folder(config.data)
+        wanted = config.tasks or present
+        missing = [t for t in wanted if t not in present]
+        if missing:
+            raise TeelabError(f"{config.data}: no task file for {', '.join(missing)} "
+                              f"(found: {', '.join(present)})")
+        torch.manual_seed(config.seed)
+        model, parent = _initial_model(config, wanted)
+        specs = [model.specs[name] for name in wanted]
+        train_set = (_training_set(config, specs, config.data) if train_folder is None
+                     else _fresh_and_fixed(config, specs, train_folder))
+        if len(train_set) == 0:
+            raise TeelabError(f"{train_folder or config.data}: no readable training images")
+        sampler = (DistributedSampler(train_set, num_replicas=rank.world_size, rank=rank.rank,
+                                      seed=config.seed, shuffle=True) if rank.distributed else None)
+        per_rank = len(train_set) // rank.world_size if rank.distributed else len(train_set)
+        if per_rank == 0:
+            raise TeelabError(f"{config.data}: {len(train_set)} training samples cannot feed "
+                              f"{rank.world_size} ranks")
+        batch = min(max(1, config.batch // rank.world_size), per_rank)
+        loader = make_loader(train_set, batch_size=batch, shuffle=True, workers=config.workers,
+                             seed=config.seed, sampler=sampler, drop_last=per_rank > batch)
+        memory_format = (torch.channels_last if device.type == "cpu" and not rank.distributed
+                         else torch.contiguous_format)
+        model.to(device, memory_format=memory_format)
+        trained: nn.Module = model
+        if rank.distributed:
+            trained = nn.parallel.DistributedDataParallel(
+                model, device_ids=[rank.local_rank] if device.type == "cuda" else None,
+                find_unused_parameters=True)
+        loss = MultiTaskLoss(model, weights=config.task_weights or None)
+        return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
+                   memory_format)
+
+    def use_training_folder(self, folder: Path) -> None:
+        """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
+        train split from now on; single process only."""
+        if self.sampler is not None:
+            raise TeelabError("fresh scenes every epoch are not supported under torchrun")
+        specs = [self.core.specs[name] for name in self.tasks]
+        train_set = _fresh_and_fixed(self.config, specs, folder)
+        if len(train_set) == 0:
+            raise TeelabError(f"{folder}: no readable training images")
+        self.loader = make_loader(train_set, batch_size=self.loader.batch_size, shuffle=True,
+                                  workers=self.config.workers, seed=self.config.seed,
+                                  drop_last=self.loader.drop_last)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Re-seeds the shuffle and augmentation for ``epoch``.
+
+        Each epoch's order depends on (seed, epoch) alone, so a resumed run sees the very
+        batches an uninterrupted one would have seen.
+        """
+        if self.sampler is not None:
+            self.sampler.set_epoch(epoch)
+        elif self.loader.generator is not None:
+            self.loader.generator.manual_seed(self.config.seed * 100_003 + epoch)
+        dataset = self.loader.dataset
+        for part in getattr(dataset, "datasets", [dataset]):
+            part.set_epoch(epoch)
+
+    def to_device(self, batch: dict) -> dict:
+        images = batch["images"].to(self.device, non_blocking=True)
+        moved = {"images": images.contiguous(memory_format=self.memory_format), "meta": batch["meta"]}
+        moved["tasks"] = {name: {k: v.to(self.device, non_blocking=True) for k, v in task.items()}
+                          for name, task in batch["tasks"].items()}
+        return moved
+
+    def validate(self, model: MultiTaskModel, max_images: int | None = None) -> dict:
+        """Mask and box mAP of ``model`` on the val split (zeros when there is none);
+        ``max_images`` keeps the per-epoch check cheap (see :func:`score_model`)."""
+        return score_model(model, self.tasks, self.config.data, self.config.imgsz, str(self.device),
+                           max_images=max_images)
+
+    def save(self, model: MultiTaskModel, path: Path, metrics: dict, epoch: int,
+             run: dict | None = None) -> None:
+        config = self.config
+        save_checkpoint(model, path, {
+            "imgsz": config.imgsz, "parts_convention": config.parts_convention,
+            "data": {"folder": str(config.data), "tasks": self.tasks},
+            "metrics": metrics, "parent": self.parent, "epoch": epoch,
+            "train": config.to_json(), "run": run or {}})
+
+    def load_weights(self, path: Path) -> MultiTaskModel:
+        model, _ = load_checkpoint(path)
+        return model
+
+
+def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
+                device: str = "cpu", split: str = "val", max_images: int | None = None,
+                shared_shapes: bool = True) -> dict:
+    """The ``eval`` report of ``model`` on ``split`` of ``data`` for ``tasks``.
+
+    The predictor keeps the 100 best of conf >= 0.001 per image, as many as COCOeval
+    counts; ``max_images`` scores only the split's first images by file name.
+    """
+    predictor = Predictor(model, device=device, imgsz=imgsz, conf=VAL_CONF, iou=VAL_IOU,
+                          max_det=VAL_MAX_DET, shared_shapes=shared_shapes)
+    return evaluate_model(predictor.predict, [model.specs[t] for t in tasks], data, split=split,
+                          tasks=tasks, max_images=max_images)
+
+
+def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
+    """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
+    with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
+    group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
+    model, parent = _starting_model(config, wanted)
+    if not config.resume:
+        for task, variant in config.task_heads.items():
+            if task not in wanted:
+                raise TeelabError(f"--task-heads names {task!r}, which is not trained "
+                                  f"(tasks: {', '.join(wanted)})")
+            set_head(model, task, variant)
+        for group in config.shared_geometry:
+            share_geometry(model, list(group))
+    return model, parent
+
+
+def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
+    folder_specs = {s.name: s for s in specs_from_folder(config.data, wanted)}
+    if config.resume:
+        last = Path(config.out) / "last"
+        if not checkpoint_paths(last)[1].exists():
+            raise TeelabError(f"{config.out}: nothing to resume (no last.json)")
+        model, meta = load_checkpoint(last)
+        return model, meta.get("parent")
+    if config.weights is None:
+        return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
+                           shared_geometry=config.shared_geometry), None
+    model, _ = load_checkpoint(config.weights)
+    for name in wanted:
+        if name not in model.specs:
+            add_task(model, folder_specs[name])
+        elif tuple(model.specs[name].classes) != tuple(folder_specs[name].classes):
+            raise TeelabError(f"task {name}: the checkpoint's classes {list(model.specs[name].classes)} "
+                              f"differ from the data's {list(folder_specs[name].classes)}")
+    return model, str(config.weights)
+
+
+def _fresh_and_fixed(config, specs: list, folder: Path) -> torch.utils.data.Dataset:
+    """The fresh mix in ``folder`` and whatever ``config.data`` holds in its train split
+    (real photos, say), as one flat ``ConcatDataset`` (each part keeps its ``set_epoch``)."""
+    parts = []
+    for source in (folder, config.data):
+        dataset = _training_set(config, specs, source)
+        parts += getattr(dataset, "datasets", [dataset])
+    return ConcatDataset([part for part in parts if len(part)])
+
+
+def _training_set(config, specs: list, folder: Path) -> torch.utils.data.Dataset:
+    augment = augment_config(config.augment)
+    full = MultiTaskDataset(folder, specs, imgsz=config.imgsz, split="train", augment=augment,
+                            seed=config.seed)
+    names = {s.name for s in specs}
+    if config.parts_crops and "parts" in names and task_file(folder, "state").is_file():
+        crops = PartsCropDataset(folder, specs, imgsz=config.imgsz, split="train",
+                                 augment=augment, seed=config.seed)
+        if len(crops):
+            return ConcatDataset([full, crops])
+    return full
