@@ -189,6 +189,9 @@ class Shape(Base):
     # and the model's points once a person moved one.
     keypoints: Mapped[list[Any] | None] = mapped_column(JSON)
     model_keypoints: Mapped[list[Any] | None] = mapped_column(JSON)
+    # The garment's full (amodal) outline, of which ``polygon`` is the visible part; None
+    # where unknown.
+    amodal_polygon: Mapped[list[Any] | None] = mapped_column(JSON)
     created_by: Mapped[str | None] = mapped_column(String(NAME))
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]

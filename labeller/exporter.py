@@ -156,6 +156,8 @@ def _annotations(ws: Workspace, image: Image, shapes: list[ShapeRecord],
                    "bbox": [round(x, 2), round(y, 2), round(w, 2), round(h, 2)], "iscrowd": 0}
             if spec.parent:
                 ann["garment_id"] = shape.parent_id
+            if spec.owns_shapes and shape.amodal_polygon:
+                ann[dsf.AMODAL_KEY] = [[round(v, 2) for v in ring] for ring in shape.amodal_polygon]
             if label.source == Source.MODEL and label.score is not None:
                 ann["score"] = round(label.score, 4)
             if label.status == Review.PROPOSED and label.model_version:

@@ -49,6 +49,7 @@ class ShapeRecord:
     # A keypoints task's points (COCO's flat [x, y, v, ...]); None for polygon shapes.
     keypoints: list | None = None
     model_keypoints: list | None = None
+    amodal_polygon: list | None = None  # the full outline, where known (polygon: visible)
 
     @property
     def rejected(self) -> bool:
@@ -120,7 +121,8 @@ def shape_records(shapes: list[Shape], catalog: Catalog,
             model_version=versions.get(shape.model_version_id),
             model_polygon=shape.model_polygon, area=shape.area,
             bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels,
-            keypoints=shape.keypoints, model_keypoints=shape.model_keypoints))
+            keypoints=shape.keypoints, model_keypoints=shape.model_keypoints,
+            amodal_polygon=shape.amodal_polygon))
     return records
 
 

@@ -32,12 +32,7 @@ MODEL_ROOMS = ("model.net", "model.data", "model", "model.eval", "model.train")
 # Import edges that close a cycle today, in files another engineer is rewriting. Each is
 # named exactly, with the branch that removes it; an edge that no longer exists fails the
 # test, so this list only shrinks.
-ALLOWED_CYCLE_EDGES: dict[tuple[str, str], str] = {
-    # issue-20 (issue 17 point 4): DrawMode and QueueWalker reach back into the session
-    # (type-only imports); plain state objects remove them.
-    ("app.ui.drawing", "app.ui.session"): "issue-20",
-    ("app.ui.queue_panel", "app.ui.session"): "issue-20",
-}
+ALLOWED_CYCLE_EDGES: dict[tuple[str, str], str] = {}
 
 
 def module_name(path: Path, root: Path) -> str:

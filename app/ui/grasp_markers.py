@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from app.ui.actions import Action
 from app.ui.canvas import Canvas, add_drag_points, slot_count
 from app.ui.text import as_text
 from app.ui.views import GraspView, ImageView
@@ -63,7 +64,8 @@ class GraspMarkers:
             self.summary = gui.add_markdown(NO_GRASP)
             self.review = gui.add_button_group("Grasp", ["Accept grasp", "Reject grasp"], visible=False)
             self.review.on_click(lambda event: self._act(
-                "accept_grasp" if event.target.value == "Accept grasp" else "reject_grasp"))
+                Action.ACCEPT_GRASP if event.target.value == "Accept grasp"
+                else Action.REJECT_GRASP))
 
     # -- what is shown -----------------------------------------------------------------
     def show(self, view: ImageView | None) -> None:
@@ -168,7 +170,7 @@ class GraspMarkers:
 
     def _moved(self, index: int, x: float, y: float) -> None:
         grasp, point = self._slots[index]
-        self._act("move_grasp", self._grasps[grasp].shape_id, point, x, y)
+        self._act(Action.MOVE_GRASP, self._grasps[grasp].shape_id, point, x, y)
 
     def _preview(self, index: int, x: float, y: float) -> None:
         """Moves one marker in the browser only, while the drag lasts."""

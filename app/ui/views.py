@@ -53,6 +53,15 @@ class ShapeView:
 
 
 @dataclass(frozen=True)
+class Notice:
+    """A notification for the annotator: title, body (plain text) and colour."""
+
+    title: str
+    body: str
+    color: str = "blue"
+
+
+@dataclass(frozen=True)
 class GraspView:
     """A grasp proposal (a keypoints shape): where a robot action takes hold of a garment.
     ``points`` (K, 2) float, x/y pixels; ``rule`` is what made it."""

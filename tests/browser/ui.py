@@ -213,3 +213,11 @@ def press(page: Page, key: str) -> None:
     """A hotkey, with the focus on the canvas (not in a text field)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")
     page.keyboard.press(key)
+
+
+def open_image(page: Page, image_id: int) -> None:
+    """Opens an image by id from the queue panel and waits until it is on screen."""
+    fill(page, "Go to image", str(image_id))
+    button(page, "Open").click()
+    wait_text(page, rf"image #{image_id}\b")
+
