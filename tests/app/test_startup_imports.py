@@ -72,11 +72,12 @@ def test_store_commands_import_no_network(workspace_with_photos):
     assert sorted(p.name for p in (folder / "out" / "images").iterdir()) == ["p0.png", "p1.png", "p2.png"]
 
 
-def test_listing_versions_of_a_migrated_store_imports_no_alembic_or_opencv(workspace_with_photos):
+@pytest.mark.parametrize("listing", ["list", "runs"])
+def test_listing_a_migrated_store_imports_no_alembic_or_opencv(workspace_with_photos, listing):
     """A store already at the newest migration is opened without Alembic, and listing its
-    versions needs neither OpenCV, pycocotools nor NumPy."""
+    versions or training runs needs neither OpenCV, pycocotools nor NumPy."""
     folder, _ = workspace_with_photos
-    result, modules = imported(folder, "models", "list", "--workspace", "ws")
+    result, modules = imported(folder, "models", listing, "--workspace", "ws")
     assert result.returncode == 0, result.stderr
     heavy = {m.split(".")[0] for m in modules} & {"alembic", "cv2", "pycocotools", "numpy"}
     assert not heavy, sorted(heavy)
