@@ -9,11 +9,9 @@ import pytest
 
 from labeller.versions import register_model_version
 from tests.browser import ui
-from tests.browser.conftest import REPO
 from tests.browser.store_reads import StoreReader, clear_points, garments
 
 pytestmark = pytest.mark.slow
-DOCS = REPO / "docs"
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +30,7 @@ def reviewer(browser, module_server):
     context.close()
 
 
-def test_a_planted_error_is_listed_and_leads_the_review_errors_queue(reviewer, store):
+def test_a_planted_error_is_listed_and_leads_the_review_errors_queue(tmp_path, reviewer, store):
     page, image_id = reviewer
     record = store.image(image_id)
     with_parts = {s.parent_id for s in record.shapes if s.task == "parts" and not s.rejected}
@@ -55,11 +53,10 @@ def test_a_planted_error_is_listed_and_leads_the_review_errors_queue(reviewer, s
     page.get_by_role("button", name="part_on_table").first.click()
     ui.wait_text(page, rf"Shape #{part.id}\b|Shape #{garment.id}\b")
     ui.close_notifications(page)
-    DOCS.mkdir(exist_ok=True)
-    page.screenshot(path=str(DOCS / "ui-review-errors.png"))
+    ui.doc_shot(page, "ui-review-errors.png", tmp_path)
 
 
-def test_model_panel_names_the_active_model_and_plots_its_curves(browser, module_server,
+def test_model_panel_names_the_active_model_and_plots_its_curves(tmp_path, browser, module_server,
                                                                  synth_workspace, store):
     run = synth_workspace / "runs" / "demo-run"
     run.mkdir(parents=True)
@@ -87,7 +84,7 @@ def test_model_panel_names_the_active_model_and_plots_its_curves(browser, module
         ui.wait_text(page, "Retrain cannot start: model demo-v1 has no checkpoint")
         page.locator(".uplot").first.scroll_into_view_if_needed()
         ui.close_notifications(page)
-        page.screenshot(path=str(DOCS / "ui-model-panel.png"))
+        ui.doc_shot(page, "ui-model-panel.png", tmp_path)
     finally:
         context.close()
 

@@ -10,11 +10,10 @@ import pytest
 
 from labeller.preannotate import import_predictions
 from tests.browser import ui
-from tests.browser.conftest import REPO, Server, run_teelab
+from tests.browser.conftest import Server, run_teelab
 from tests.browser.store_reads import StoreReader, garments, inner_point, mask_of
 
 pytestmark = pytest.mark.slow
-DOCS = REPO / "docs"
 MIN_SCORE = 0.5
 
 
@@ -50,7 +49,7 @@ def proposals(synth_dataset, tmp_path_factory, browser):
     store.close()
 
 
-def test_label_queue_shows_proposals_with_scores(proposals):
+def test_label_queue_shows_proposals_with_scores(tmp_path, proposals):
     page, store, image_id = proposals
     record = store.image(image_id)
     assert record.status == "unreviewed"  # the label queue itself, not a fallback
@@ -64,8 +63,7 @@ def test_label_queue_shows_proposals_with_scores(proposals):
     text = ui.panel_text(page)
     assert f"{label.score:.2f}" in text and "proposed" in text and "model" in text
     ui.close_notifications(page)
-    DOCS.mkdir(exist_ok=True)
-    page.screenshot(path=str(DOCS / "ui-label.png"))
+    ui.doc_shot(page, "ui-label.png", tmp_path)
 
 
 def test_accept_all_above_min_score(proposals):

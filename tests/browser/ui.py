@@ -4,6 +4,7 @@ place on screen is measured from a screenshot."""
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from dataclasses import dataclass
@@ -14,6 +15,15 @@ from playwright.sync_api import Page
 
 IMAGE_TEXT = re.compile(r"image #(\d+)")
 WAIT_MS = 30_000
+
+
+def doc_shot(page: Page, name: str, fallback_dir) -> None:
+    """A screenshot for the docs: into ``docs/NAME`` when ``TEELAB_DOC_SHOTS=1`` (to refresh
+    them on purpose), else into ``fallback_dir``, so that a test run leaves the checkout as
+    it found it. Either way the page is drawn and saved, so a page that cannot be shot fails."""
+    from tests.conftest import REPO
+    folder = REPO / "docs" if os.environ.get("TEELAB_DOC_SHOTS") == "1" else fallback_dir
+    page.screenshot(path=str(folder / name))
 
 
 def row(page: Page, label: str):
