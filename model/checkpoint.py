@@ -2,9 +2,10 @@
 
 The JSON holds ``tasks`` (TaskSpec JSON, each with its ``head`` variant), ``scale``,
 ``head``, ``shared_geometry`` (the groups of tasks that share one instance branch, e.g.
-``[["state", "layer"]]``; none when absent), ``imgsz``, ``parts_convention``, ``data``,
-``metrics``, ``parent`` and ``created``; :func:`load_checkpoint` rebuilds the model from it and refuses weights whose
-names or shapes do not fit, naming them.
+``[["state", "layer"]]``; none when absent), ``imgsz`` (the size it trained at),
+``predict_imgsz`` (optional: the size it predicts best at, see :func:`inference_size`),
+``parts_convention``, ``data``, ``metrics``, ``parent`` and ``created``; :func:`load_checkpoint`
+rebuilds the model from it and refuses weights whose names or shapes do not fit, naming them.
 """
 
 from __future__ import annotations
@@ -35,6 +36,21 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
     if path.suffix in (".safetensors", ".json"):
         path = path.with_suffix("")
     return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
+
+
+def inference_size(meta: dict) -> int:
+    """The input size a checkpoint predicts at unless told otherwise: its ``predict_imgsz``,
+    where one was chosen on a tuning set (``python -m model.ship --predict-imgsz``), else the
+    size it trained at, else 640."""
+    return int(meta.get("predict_imgsz") or meta.get("imgsz") or 640)
+
+
+def carried_inference_size(parent: dict, imgsz: int) -> dict:
+    """The ``predict_imgsz`` a model fine-tuned from ``parent`` (its JSON) at ``imgsz`` keeps:
+    the parent's, where it trained at the same size (garments then keep their scale); none
+    otherwise, so the child predicts at the size it trained at."""
+    size = parent.get("predict_imgsz")
+    return {"predict_imgsz": size} if size and parent.get("imgsz") == imgsz else {}
 
 
 def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None = None,
@@ -125,6 +141,9 @@ def _meta_problem(meta: dict) -> str | None:
     imgsz = meta.get("imgsz", 640)
     if type(imgsz) is not int or not 32 <= imgsz <= 8192:
         return f"imgsz {imgsz!r:.20} is not a whole number of pixels from 32 to 8192"
+    size = meta.get("predict_imgsz")
+    if size is not None and (type(size) is not int or not 32 <= size <= 8192 or size % 32):
+        return f"predict_imgsz {size!r:.20} is not a multiple of 32 from 32 to 8192"
     try:
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})

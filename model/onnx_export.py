@@ -20,6 +20,7 @@ from torch import nn
 
 from common.errors import TeelabError
 from common.files import atomic_path, write_json_atomic
+from model.checkpoint import inference_size
 from model.net.fuse import fold_batch_norms
 
 FORMAT = "teelab-onnx/1"
@@ -50,9 +51,12 @@ class _FlatOutputs(nn.Module):
 
 def export_onnx(model: nn.Module, meta: dict, out: str | Path, opset: int = OPSET) -> tuple[Path, Path]:
     """Writes ``model`` (a :class:`model.multitask.MultiTaskModel`) to ``out`` (NAME.onnx)
-    and its JSON beside it; ``meta`` is the checkpoint's JSON (its ``imgsz`` is the size)."""
+    and its JSON beside it; ``meta`` is the checkpoint's JSON. The graph takes the size the
+    checkpoint predicts at (:func:`~model.checkpoint.inference_size`), which its JSON records
+    as ``imgsz``."""
     onnx_path, json_path = onnx_paths(out)
-    imgsz = int(meta.get("imgsz", 640))
+    imgsz = inference_size(meta)
+    meta = {key: value for key, value in meta.items() if key != "predict_imgsz"}
     folded = fold_batch_norms(model.to("cpu")).float()
     example = torch.zeros(2, 3, imgsz, imgsz)  # batch 2: a batch of 1 could be specialised
     with torch.inference_mode():
@@ -66,7 +70,7 @@ def export_onnx(model: nn.Module, meta: dict, out: str | Path, opset: int = OPSE
         torch.onnx.export(_FlatOutputs(folded, names), (example,), str(tmp), dynamo=False,
                           input_names=[INPUT], output_names=flat, opset_version=opset,
                           dynamic_axes={name: {0: "batch"} for name in [INPUT, *flat]})
-    document = {**meta, "format": FORMAT, "dtype": "float32",
+    document = {**meta, "imgsz": imgsz, "format": FORMAT, "dtype": "float32",
                 "onnx": {"file": onnx_path.name, "opset": opset, "input": INPUT,
                          "outputs": [{"name": f"{t}.{k}", "task": t, "key": k} for t, k in names],
                          "batch_norms_folded": folded.folded_batch_norms}}

@@ -90,7 +90,8 @@ class Predictor:
 
     ``checkpoint_or_model``: a checkpoint path (NAME, NAME.json or NAME.safetensors), an
     exported ``NAME.onnx`` (run by onnxruntime, see :mod:`model.onnx_network`) or a model
-    with ``.specs``. ``imgsz`` defaults to the checkpoint's, then 640.
+    with ``.specs``. ``imgsz`` defaults to the checkpoint's :func:`~model.checkpoint.inference_size`,
+    then the model's ``imgsz``, then 640.
     ``shared_shapes``: tasks on one shared-geometry branch take their first task's kept
     anchors (the default; see :meth:`_select`); False runs each task's own NMS, as with
     separate branches, for comparison.
@@ -112,7 +113,9 @@ class Predictor:
         else:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
-        self.imgsz = int(imgsz or meta.get("imgsz") or getattr(model, "imgsz", None) or 640)
+        from model.checkpoint import inference_size
+        default = inference_size(meta) if meta else getattr(model, "imgsz", None)
+        self.imgsz = int(imgsz or default or 640)
         if self.imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {self.imgsz}")
         if onnx and self.imgsz != model.imgsz:

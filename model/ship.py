@@ -1,7 +1,9 @@
-"""``python -m model.ship SRC DST``: a float16 copy of a checkpoint, for shipping.
+"""``python -m model.ship SRC DST [--predict-imgsz N]``: a float16 copy of a checkpoint, for shipping.
 
 Loading turns float16 weights back into float32, so the copy predicts like the source
 up to float16 rounding; its JSON keeps the source's metadata and names it as parent.
+``--predict-imgsz`` records the input size the copy predicts at by default (chosen on a
+tuning set; see :func:`model.checkpoint.inference_size`).
 """
 
 from __future__ import annotations
@@ -11,14 +13,17 @@ from pathlib import Path
 
 from model.checkpoint import load_checkpoint, read_meta, save_checkpoint
 
-KEEP = ("imgsz", "parts_convention", "data", "metrics", "train", "epoch")
+KEEP = ("imgsz", "predict_imgsz", "parts_convention", "data", "metrics", "train", "epoch")
 
 
-def ship(source: Path, target: Path) -> Path:
+def ship(source: Path, target: Path, predict_imgsz: int | None = None) -> Path:
     model, _ = load_checkpoint(source)
     meta = read_meta(source)
     extra = {key: meta[key] for key in KEEP if key in meta}
-    weights, _ = save_checkpoint(model, target, {**extra, "parent": str(source)}, half=True)
+    if predict_imgsz is not None:
+        extra["predict_imgsz"] = predict_imgsz
+    weights, json_path = save_checkpoint(model, target, {**extra, "parent": str(source)}, half=True)
+    read_meta(json_path)  # a bad --predict-imgsz fails here, as it would on every load
     return weights
 
 
@@ -26,8 +31,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.ship", description=__doc__)
     parser.add_argument("source", type=Path)
     parser.add_argument("target", type=Path)
+    parser.add_argument("--predict-imgsz", type=int, default=None, metavar="N",
+                        help="input size the copy predicts at by default (a multiple of 32)")
     args = parser.parse_args(argv)
-    weights = ship(args.source, args.target)
+    weights = ship(args.source, args.target, args.predict_imgsz)
     print(f"{weights} ({weights.stat().st_size / 1e6:.1f} MB)")
     return 0
 

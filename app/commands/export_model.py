@@ -53,13 +53,13 @@ def run(args: argparse.Namespace) -> int:
         import onnx  # noqa: F401  (torch's exporter needs it)
     except ImportError:
         raise TeelabError("export-model needs onnx (pip install 'teelab[onnx]')") from None
-    from model.checkpoint import load_checkpoint
+    from model.checkpoint import inference_size, load_checkpoint
     from model.onnx_export import export_onnx
 
     model, meta = load_checkpoint(args.checkpoint)
     onnx_path, json_path = export_onnx(model, meta, args.out)
     summary = {"onnx": str(onnx_path), "json": str(json_path), "tasks": list(model.specs),
-               "imgsz": meta.get("imgsz", 640), "bytes": onnx_path.stat().st_size}
+               "imgsz": inference_size(meta), "bytes": onnx_path.stat().st_size}
     if args.json:
         print(json.dumps(summary))
     else:

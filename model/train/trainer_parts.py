@@ -5,7 +5,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -13,7 +13,12 @@ from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 
 from common.errors import TeelabError
-from model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
+from model.checkpoint import (
+    carried_inference_size,
+    checkpoint_paths,
+    load_checkpoint,
+    save_checkpoint,
+)
 from model.compose import add_task, set_head, share_geometry
 from model.data.augment import AugmentConfig
 from model.data.data_index import specs_from_folder
@@ -60,6 +65,7 @@ class TrainingSetup:
     # were 6-9 % faster in that layout (CPU time of a 3-task step at 256 px batch 4 and
     # 320 px batch 8). Weights are saved contiguous whatever the layout.
     memory_format: torch.memory_format = torch.contiguous_format
+    inherited: dict = field(default_factory=dict)  # JSON keys kept from the starting checkpoint
 
     @classmethod
     def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
@@ -72,7 +78,7 @@ class TrainingSetup:
             raise TeelabError(f"{config.data}: no task file for {', '.join(missing)} "
                               f"(found: {', '.join(present)})")
         torch.manual_seed(config.seed)
-        model, parent = _initial_model(config, wanted)
+        model, parent, inherited = _initial_model(config, wanted)
         specs = [model.specs[name] for name in wanted]
         train_set = (_training_set(config, specs, config.data) if train_folder is None
                      else _fresh_and_fixed(config, specs, train_folder))
@@ -97,7 +103,7 @@ class TrainingSetup:
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
         return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
-                   memory_format)
+                   memory_format, inherited)
 
     def use_training_folder(self, folder: Path) -> None:
         """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
@@ -143,7 +149,7 @@ class TrainingSetup:
              run: dict | None = None) -> None:
         config = self.config
         save_checkpoint(model, path, {
-            "imgsz": config.imgsz, "parts_convention": config.parts_convention,
+            **self.inherited, "imgsz": config.imgsz, "parts_convention": config.parts_convention,
             "data": {"folder": str(config.data), "tasks": self.tasks},
             "metrics": metrics, "parent": self.parent, "epoch": epoch,
             "train": config.to_json(), "run": run or {}})
@@ -167,11 +173,11 @@ def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
                           tasks=tasks, max_images=max_images)
 
 
-def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
+def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None, dict]:
     """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
     with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
     group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
-    model, parent = _starting_model(config, wanted)
+    model, parent, inherited = _starting_model(config, wanted)
     if not config.resume:
         for task, variant in config.task_heads.items():
             if task not in wanted:
@@ -180,28 +186,30 @@ def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | Non
             set_head(model, task, variant)
         for group in config.shared_geometry:
             share_geometry(model, list(group))
-    return model, parent
+    return model, parent, inherited
 
 
-def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None]:
+def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None, dict]:
+    """The model a run starts from, its parent's path, and what the run's checkpoints keep
+    of the starting checkpoint's JSON (:func:`~model.checkpoint.carried_inference_size`)."""
     folder_specs = {s.name: s for s in specs_from_folder(config.data, wanted)}
     if config.resume:
         last = Path(config.out) / "last"
         if not checkpoint_paths(last)[1].exists():
             raise TeelabError(f"{config.out}: nothing to resume (no last.json)")
         model, meta = load_checkpoint(last)
-        return model, meta.get("parent")
+        return model, meta.get("parent"), carried_inference_size(meta, config.imgsz)
     if config.weights is None:
         return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
-                           shared_geometry=config.shared_geometry), None
-    model, _ = load_checkpoint(config.weights)
+                           shared_geometry=config.shared_geometry), None, {}
+    model, meta = load_checkpoint(config.weights)
     for name in wanted:
         if name not in model.specs:
             add_task(model, folder_specs[name])
         elif tuple(model.specs[name].classes) != tuple(folder_specs[name].classes):
             raise TeelabError(f"task {name}: the checkpoint's classes {list(model.specs[name].classes)} "
                               f"differ from the data's {list(folder_specs[name].classes)}")
-    return model, str(config.weights)
+    return model, str(config.weights), carried_inference_size(meta, config.imgsz)
 
 
 def _fresh_and_fixed(config, specs: list, folder: Path) -> torch.utils.data.Dataset:

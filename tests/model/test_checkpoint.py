@@ -6,9 +6,11 @@ import pytest
 import torch
 
 from common.errors import TeelabError
-from model.checkpoint import load_checkpoint, load_weights, save_checkpoint
+from model.checkpoint import load_checkpoint, load_weights, read_meta, save_checkpoint
 from model.net.build import build_model
 from model.net.tasks import TaskSpec
+from model.predictor import Predictor
+from model.ship import main as ship_main
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "stack"))
 POINTS = TaskSpec("points", "pose", ("hand",), kpt_shape=(2, 3))
@@ -81,3 +83,21 @@ def test_missing_and_broken_checkpoints_are_clear_errors(tmp_path):
     (tmp_path / "bad.safetensors").write_bytes(b"junk")
     with pytest.raises(TeelabError, match="missing scale, head"):
         load_checkpoint(tmp_path / "bad")
+
+
+def test_a_chosen_inference_size_is_the_predictors_default_and_ships(model, tmp_path):
+    save_checkpoint(model, tmp_path / "trained", {"imgsz": 64})
+    assert Predictor(tmp_path / "trained").imgsz == 64  # none chosen: the training size
+    assert ship_main([str(tmp_path / "trained"), str(tmp_path / "ship"), "--predict-imgsz", "96"]) == 0
+    assert (read_meta(tmp_path / "ship")["imgsz"], read_meta(tmp_path / "ship")["predict_imgsz"]) == (64, 96)
+    assert Predictor(tmp_path / "ship").imgsz == 96
+    assert Predictor(tmp_path / "ship", imgsz=128).imgsz == 128  # asked for: what was asked
+    assert ship_main([str(tmp_path / "ship"), str(tmp_path / "again")]) == 0
+    assert read_meta(tmp_path / "again")["predict_imgsz"] == 96  # a copy of a copy keeps it
+
+
+@pytest.mark.parametrize("size", [100, 0, "384", 16384, True])
+def test_a_bad_inference_size_is_refused_when_read(model, tmp_path, size):
+    save_checkpoint(model, tmp_path / "m", {"imgsz": 64, "predict_imgsz": size})
+    with pytest.raises(TeelabError, match="predict_imgsz .* is not a multiple of 32"):
+        read_meta(tmp_path / "m")

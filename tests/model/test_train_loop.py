@@ -103,18 +103,30 @@ def test_resume_needs_a_run_to_continue(data, tmp_path, capsys):
 
 def test_weights_fine_tunes_and_adds_a_task(data, tmp_path):
     parent = build_model(specs_from_folder(data, ["state"]))
-    save_checkpoint(parent, tmp_path / "state-only", {"imgsz": 64})
+    save_checkpoint(parent, tmp_path / "state-only", {"imgsz": 64, "predict_imgsz": 96})
     out = tmp_path / "tuned"
     train(tiny_config(data, out, weights=tmp_path / "state-only", tasks=["state", "layer"],
                       epochs=1, max_steps=1, lr=1e-5, val_images=1))
     tuned, meta = load_checkpoint(out / "last")
     assert meta["parent"] == str(tmp_path / "state-only")
+    # Trained at the parent's size: it keeps the size the parent predicts best at.
+    assert (meta["imgsz"], meta["predict_imgsz"]) == (64, 96)
     assert list(tuned.specs) == ["state", "layer"]
     start = dict(parent.named_parameters())
     moved = [(value - start[name]).abs().max().item() for name, value in tuned.named_parameters()
              if name in start]
     assert len(moved) == len(start)
     assert 0 < max(moved) < 1e-3  # one small step away from the parent's weights
+
+
+def test_fine_tuning_at_another_size_predicts_at_its_own(data, tmp_path):
+    parent = build_model(specs_from_folder(data, ["state"]))
+    save_checkpoint(parent, tmp_path / "parent", {"imgsz": 64, "predict_imgsz": 96})
+    out = tmp_path / "tuned"
+    train(tiny_config(data, out, weights=tmp_path / "parent", tasks=["state"], imgsz=128,
+                      epochs=1, max_steps=1, val_images=1))
+    _, meta = load_checkpoint(out / "last")
+    assert meta["imgsz"] == 128 and "predict_imgsz" not in meta
 
 
 def test_a_corrupt_image_is_skipped_with_a_warning_and_training_goes_on(tmp_path, capsys):
