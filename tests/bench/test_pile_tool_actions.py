@@ -223,6 +223,7 @@ def _pile_tools(page, screen, store, image_id, pair: Pair, count: Count) -> None
     ui.wait_text(page, rf"Shape #{blob.id}\b")
     ui.press(page, "i")
     count.add("keys")
+    ui.wait_text(page, "Separate tool")  # the mode is on before the click that seeds it
     depth = cv2.distanceTransform(pair.truths[0].astype(np.uint8), cv2.DIST_L2, 5)
     row, col = np.unravel_index(int(np.argmax(depth)), depth.shape)
     page.mouse.click(*screen.to_screen(float(col), float(row)))

@@ -48,10 +48,17 @@ def close_notifications(page: Page) -> None:
             pass
 
 
+# The first paint of a fresh page (viser's client bundle, then the sign-in panel) is the
+# slowest thing a test waits for: past 30 s on a CI machine that runs a training beside.
+FIRST_PAINT_MS = 120_000
+
+
 def sign_in(page: Page, url: str, name: str) -> int:
     """Opens the page as annotator ``name``; returns the id of the image it shows."""
     page.goto(url)
-    fill(page, "Annotator name", name)
+    name_field = row(page, "Annotator name").locator("input:visible").first
+    name_field.wait_for(timeout=FIRST_PAINT_MS)
+    name_field.fill(name)
     button(page, "Start labelling").click()
     return wait_image(page)
 
