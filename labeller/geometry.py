@@ -153,6 +153,18 @@ def inside_fraction(inner: Rings, outer: Rings) -> float:
     return float(np.logical_and(mi, mo).sum() / total) if total else 0.0
 
 
+def points_inside_fraction(keypoints: Sequence[float], outer: Rings) -> float:
+    """The fraction of the labelled points of COCO ``keypoints`` ([x, y, v, ...], v > 0)
+    that lie inside ``outer`` (or on its edge)."""
+    points = [(float(x), float(y)) for x, y, v in zip(keypoints[0::3], keypoints[1::3],
+                                                      keypoints[2::3], strict=False) if v]
+    if not points or not outer:
+        return 0.0
+    contours = [np.asarray(ring, np.float32).reshape(-1, 1, 2) for ring in outer]
+    inside = sum(any(cv2.pointPolygonTest(c, p, False) >= 0 for c in contours) for p in points)
+    return inside / len(points)
+
+
 def overlap_fraction(a: Rings, b: Rings) -> float:
     """Intersection over the smaller of the two areas."""
     if not boxes_meet(a, b):

@@ -50,10 +50,13 @@ def _piece(edit: _Edit, original: Shape, rings: geometry.Rings) -> Shape:
 
 
 def _rehome_parts(edit: _Edit, pieces: Sequence[Shape], parents: set[int]) -> None:
-    """Each part of a garment in ``parents`` goes to the piece holding most of it."""
+    """Each part of a garment in ``parents`` goes to the piece holding most of it: of its
+    area, or for a keypoints shape (a grasp, which has no outline) of its points."""
     for part in load_shapes(edit.session, edit.image.id):
         if part.parent_id in parents:
-            inside = [geometry.inside_fraction(part.polygon, p.polygon) for p in pieces]
+            inside = [geometry.inside_fraction(part.polygon, p.polygon) if part.polygon
+                      else geometry.points_inside_fraction(part.keypoints or [], p.polygon)
+                      for p in pieces]
             part.parent_id = pieces[int(np.argmax(inside))].id
 
 

@@ -13,12 +13,13 @@ from sqlalchemy import select
 
 from common.errors import TeelabError
 from common.files import write_json_atomic
-from db.models import AuditEntry
+from db.models import AuditEntry, Image
 from labeller import edits, geometry, pile_edits
 from labeller.exporter import export_store
 from labeller.importer import import_source
 from labeller.locks import StaleEditError
 from labeller.records import load_image
+from labeller.shapes import new_keypoints_shape, new_label
 from model.data import dataset_folder as dsf
 from tests.store_datasets import make_dataset
 from tests.store_support import db_url, workspace  # noqa: F401
@@ -74,6 +75,35 @@ def test_split_makes_two_garments_with_the_labels_and_parts_follow(filled):
     with pytest.raises(TeelabError, match="does not cut"):
         pile_edits.split_shape(ws, "ann", gaps, load_image(ws, gaps).version, garment.id,
                                [(x - 50, y - 50), (x - 40, y - 50)])
+
+
+def test_split_gives_a_grasp_to_the_piece_under_its_point(filled):
+    """A grasp is a keypoints child with no outline: it follows its point, not its area."""
+    ws, (gaps, *_rest) = filled
+    record = load_image(ws, gaps)
+    garment = max(_garments(record), key=lambda g: geometry.bbox(g.polygon)[2])
+    x, y, w, h = geometry.bbox(garment.polygon)
+    mask = _mask(garment, record)
+    columns = np.nonzero(mask.any(axis=0))[0]
+    right = columns[columns > x + w * 0.75]
+    px = float(right[len(right) // 2])
+    py = float(np.nonzero(mask[:, int(px)])[0].mean())
+    task = ws.grasp_task.name
+    with ws.write() as session:
+        image = session.get(Image, gaps)
+        grasp = new_keypoints_shape(image, ws.catalog.task_ids[task], [px, py, 2],
+                                    source="person", status="edited", parent_id=garment.id)
+        new_label(grasp, ws.catalog.task_ids[task], ws.catalog.class_id(task, "pick-top"),
+                  source="person", status="edited")
+    record = load_image(ws, gaps)
+    grasp = next(s for s in record.shapes if s.task == task)
+    line = [(x + w / 2, y - 5), (x + w / 2, y + h + 5)]
+    result = pile_edits.split_shape(ws, "ann", gaps, record.version, garment.id, line)
+    after = load_image(ws, gaps)
+    owner = after.shape(after.shape(grasp.id).parent_id)
+    assert owner.id in result.shape_ids
+    assert geometry.points_inside_fraction([px, py, 2], owner.polygon) == 1.0
+    assert geometry.bbox(owner.polygon)[0] > x + w * 0.4  # the right-hand piece
 
 
 def test_merge_takes_in_the_second_shape_and_its_parts(filled):
