@@ -114,7 +114,8 @@ class Predictor:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
         from model.checkpoint import inference_size
-        default = inference_size(meta) if meta else getattr(model, "imgsz", None)
+        # An ONNX graph has the one size it was exported at.
+        default = inference_size(meta) if meta and not onnx else getattr(model, "imgsz", None)
         self.imgsz = int(imgsz or default or 640)
         if self.imgsz % 32:
             raise TeelabError(f"imgsz must be a multiple of 32, got {self.imgsz}")

@@ -34,7 +34,7 @@ def test_one_line_per_image_in_the_design_format(piles):
     summary = json.loads(done.stdout)
     assert summary["images"] == 3 and summary["proposals"] == sum(len(line["proposals"]) for line in lines) > 0
     profile = load_profile()
-    predictor = Predictor(SHIPPED)
+    predictor = Predictor(SHIPPED, conf=0.001, max_det=100)  # predict's scoring defaults
 
     for line in lines:
         assert set(line) == {"image", "action", "proposals"} and line["action"] == "pick-top"

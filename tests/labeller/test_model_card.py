@@ -171,9 +171,13 @@ def test_model_card_commands_run_for_one_epoch(tmp_path, monkeypatch):
     for env, words in runs:
         run_line(env, words, REPO)
 
-    shipped = Path(rewriter.words(parsed[-1][1])[-1])
+    ship_words = parsed[-1][1]
+    shipped = Path(rewriter.words(ship_words)[4])  # python -m model.ship SRC DST [--predict-imgsz N]
     assert shipped.parent == rewriter.shipped
     model, meta = load_checkpoint(shipped)
+    if "--predict-imgsz" in ship_words:
+        size = int(ship_words[ship_words.index("--predict-imgsz") + 1])
+        assert meta["predict_imgsz"] == size and Predictor(shipped).imgsz == size
     assert sorted(model.specs) == ["layer", "parts", "state"]
     assert meta["dtype"] == "float16"
     with safe_open(str(shipped.with_name(shipped.name + ".safetensors")), "pt") as weights:
