@@ -16,6 +16,8 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 SHORT = 32
 NAME = 255
 PATH = 1024
+# An image's queue rank before any ranking pass placed it: after every ranked image.
+RANK_LAST = 2**31 - 1
 
 
 class Base(DeclarativeBase):
@@ -123,6 +125,12 @@ class Image(Base):
     summary_version: Mapped[int] = mapped_column(default=0)
     # Set by whoever builds the workspace (the demo: its best photo first); not a summary.
     priority: Mapped[int] = mapped_column(default=0)
+    # Written when the image is pre-annotated, for the learning queue orders: how unsure
+    # the model was of it (0..1), and its place in the ``diverse`` and ``mix`` orders
+    # (RANK_LAST until a ranking pass placed it).
+    doubt: Mapped[float] = mapped_column(Float, default=0.0)
+    diverse_rank: Mapped[int] = mapped_column(default=RANK_LAST)
+    mix_rank: Mapped[int] = mapped_column(default=RANK_LAST)
 
     shapes: Mapped[list[Shape]] = relationship(
         back_populates="image", cascade="all, delete-orphan", passive_deletes=True)
@@ -136,8 +144,24 @@ Index("ix_images_error_queue", Image.error_count.desc(), Image.id,
       sqlite_where=Image.error_count > 0, postgresql_where=Image.error_count > 0)
 Index("ix_images_occluded_queue", Image.status, Image.uncertainty.desc(), Image.id,
       sqlite_where=Image.n_occluded > 0, postgresql_where=Image.n_occluded > 0)
+Index("ix_images_uncertain_queue", Image.status, Image.doubt.desc(), Image.id)
+Index("ix_images_diverse_queue", Image.status, Image.diverse_rank, Image.id)
+Index("ix_images_mix_queue", Image.status, Image.mix_rank, Image.id)
 Index("ix_images_file_name", Image.file_name)
 Index("ix_images_locked_by", Image.locked_by)
+
+
+class ImageEmbedding(Base):
+    """A short vector that says what an image looks like to a model version (its backbone's
+    pooled features, projected), written at pre-annotation for the ``diverse`` order."""
+
+    __tablename__ = "image_embeddings"
+
+    image_id: Mapped[int] = mapped_column(ForeignKey("images.id", ondelete="CASCADE"),
+                                          primary_key=True)
+    model_version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("model_versions.id", ondelete="SET NULL"))
+    vector: Mapped[list[Any]]
 
 
 class ImageTask(Base):

@@ -11,6 +11,11 @@ One code path stores proposals, whether they come from the model's ``Predictor``
   new ``state`` proposal with the highest mask IoU, and stored as a label on it together
   with the layer head's own polygon. A shape keeps the best-scoring match only.
 - ``parts`` (a task with a parent task): the parent is the garment holding most of it.
+
+With the proposals, the image gets what the learning queue orders read: its ``doubt``
+(:mod:`labeller.doubt`) and, where the model reported its pooled features, its embedding
+(:mod:`labeller.diversity`); after a run, :func:`labeller.diversity.rank_queue` places the
+unreviewed images in the ``diverse`` and ``mix`` orders.
 """
 
 from __future__ import annotations
@@ -24,10 +29,12 @@ import numpy as np
 from sqlalchemy import or_, select, update
 from tqdm import tqdm
 
-from db.models import Image, ModelVersion
+from db.models import Image, ImageEmbedding, ModelVersion
 from labeller import audit, geometry
 from labeller.coco_reader import read_task_files, shapes_for_image, task_order
 from labeller.consistency import TABLE
+from labeller.diversity import embedding, rank_queue
+from labeller.doubt import image_doubt
 from labeller.locks import free_for
 from labeller.media import BadImage, content_hash, read_bgr, read_image_file
 from labeller.records import load_shapes
@@ -51,6 +58,17 @@ class Proposal:
     score: float
     rings: geometry.Rings
     mask: np.ndarray | None = None  # bool (H, W) in original pixels, where the model gave one
+    margin: float | None = None        # best class score less the second best
+    mask_quality: float | None = None  # 0..1, where the model gave a mask
+
+
+@dataclass
+class ImageSignals:
+    """What the model said of a whole image, beside its proposals (see
+    :class:`model.predictor.ReviewPrediction`)."""
+
+    pooled: np.ndarray | None = None
+    low_confidence: int | None = None
 
 
 Region = tuple[geometry.Rings, np.ndarray | None]
@@ -113,13 +131,18 @@ def _from_instance(task: TaskDef, instance, height: int, width: int) -> Proposal
         return None
     if mask is not None and mask.shape != (height, width):
         mask = None
-    return Proposal(task.name, index, float(instance.score), rings, mask)
+    margin = getattr(instance, "margin", None)
+    quality = getattr(instance, "mask_quality", None) if mask is not None else None
+    return Proposal(task.name, index, float(instance.score), rings, mask,
+                    None if margin is None else float(margin),
+                    None if quality is None else float(quality))
 
 
 def store_proposals(ws: Workspace, image_id: int, version: ModelVersion | int,
                     proposals: Sequence[Proposal], report: PreannotateReport,
-                    include_reviewed: bool = False) -> None:
-    """Replaces the image's untouched proposals by ``proposals`` from model ``version``."""
+                    include_reviewed: bool = False, signals: ImageSignals | None = None) -> None:
+    """Replaces the image's untouched proposals by ``proposals`` from model ``version``,
+    and stores the image's doubt and embedding (from ``signals``, where given)."""
     version_id = version if isinstance(version, int) else version.id
     user = f"model:{report.model_version}"
     with ws.write() as session:
@@ -142,8 +165,13 @@ def store_proposals(ws: Workspace, image_id: int, version: ModelVersion | int,
                 report.skipped.append((image_id, f"held by {image.locked_by}"))
             return
         before = audit.image_snapshot(session, image)
-        _replace(ws, session, image, version_id, proposals, report)
+        agreement = _replace(ws, session, image, version_id, proposals, report)
         image.model_version_id = version_id
+        signals = signals or ImageSignals()
+        image.doubt = image_doubt(proposals, agreement, signals.low_confidence)
+        if signals.pooled is not None:
+            session.merge(ImageEmbedding(image_id=image.id, model_version_id=version_id,
+                                         vector=embedding(signals.pooled)))
         session.flush()
         session.expire(image, ["shapes", "task_states"])
         old, new = audit.diff(before, audit.image_snapshot(session, image))
@@ -153,7 +181,9 @@ def store_proposals(ws: Workspace, image_id: int, version: ModelVersion | int,
 
 
 def _replace(ws: Workspace, session, image: Image, version_id: int,
-             proposals: Sequence[Proposal], report: PreannotateReport) -> None:
+             proposals: Sequence[Proposal], report: PreannotateReport) -> list[float]:
+    """Stores the proposals; returns how well the label tasks' shapes agree with the shapes
+    they label (see :func:`_attach_labels`)."""
     catalog, schema = ws.catalog, ws.schema
     shapes = load_shapes(session, image.id)
 
@@ -173,13 +203,14 @@ def _replace(ws: Workspace, session, image: Image, version_id: int,
     kept = [s for s in shapes if s.id in keep_ids]
     regions: dict[int, Region] = {s.id: (s.polygon, None) for s in kept}
     new_by_task: dict[str, list] = {}
+    agreement: list[float] = []
     ordered = sorted(proposals, key=lambda p: -p.score)
     for spec in task_order(schema):
         task_id = catalog.task_ids[spec.name]
         items = [p for p in ordered if p.task == spec.name]
         if not spec.owns_shapes:
-            _attach_labels(ws, spec, items, new_by_task.get(spec.shapes, []), regions,
-                           version_id, report)
+            agreement += _attach_labels(ws, spec, items, new_by_task.get(spec.shapes, []),
+                                        regions, version_id, report)
             continue
         same_task = [regions[s.id] for s in kept if s.task_id == task_id]
         for item in items:
@@ -196,6 +227,7 @@ def _replace(ws: Workspace, session, image: Image, version_id: int,
             regions[shape.id] = (item.rings, item.mask)
             new_by_task.setdefault(spec.name, []).append(shape)
             report.proposals[spec.name] += 1
+    return agreement
 
 
 def _parent(ws, spec: TaskDef, item: Proposal, kept, new_by_task, regions):
@@ -220,25 +252,32 @@ def _parent(ws, spec: TaskDef, item: Proposal, kept, new_by_task, regions):
 
 
 def _attach_labels(ws, spec: TaskDef, items: list[Proposal], targets: list, regions,
-                   version_id: int, report: PreannotateReport) -> None:
+                   version_id: int, report: PreannotateReport) -> list[float]:
+    """Puts the label task's predictions on the new shapes they match; returns, per
+    eligible shape, the IoU of its label's own shape with it (0 where none labels it),
+    and 0 for each prediction that labels nothing."""
     task_id = ws.catalog.task_ids[spec.name]
     eligible = [s for s in targets
                 if ws.catalog.class_name(s.labels[0].class_id) not in spec.excludes]
-    labelled: set[int] = set()
+    labelled: dict[int, float] = {}
+    unplaced = 0
     for item in items:  # best score first, so a shape keeps its best match
         scored = [(_iou((item.rings, item.mask), regions[s.id]), s) for s in eligible]
         iou, shape = max(scored, key=lambda t: t[0], default=(0.0, None))
         if shape is None or iou < MATCH_IOU_MIN:
             report.dropped[f"{spec.name}: matches no {spec.shapes} proposal"] += 1
+            unplaced += 1
             continue
         if shape.id in labelled:
             report.dropped[f"{spec.name}: a better match took the shape"] += 1
+            unplaced += 1
             continue
         new_label(shape, task_id, ws.catalog.class_by_index[(spec.name, item.class_index)],
                   source="model", status="proposed", model_version_id=version_id,
                   score=item.score, polygon=None if item.rings == shape.polygon else item.rings)
-        labelled.add(shape.id)
+        labelled[shape.id] = iou
         report.proposals[spec.name] += 1
+    return [labelled.get(s.id, 0.0) for s in eligible] + [0.0] * unplaced
 
 
 def _images_to_do(ws: Workspace, images: Sequence[int] | None, include_reviewed: bool) -> list[int]:
@@ -258,10 +297,13 @@ def images_to_preannotate(ws: Workspace) -> list[int]:
 
 def preannotate(ws: Workspace, model_version: str, images: Sequence[int] | None = None,
                 predictor=None, batch_size: int = 4, include_reviewed: bool = False,
-                device: str = "cpu") -> PreannotateReport:
+                device: str = "cpu", rank: bool = True) -> PreannotateReport:
     """Runs ``model_version``'s Predictor on ``images`` (default: every unreviewed image)
     and stores its predictions as proposals. ``predictor``: anything with ``predict(list of
-    BGR arrays) -> list[dict[task, list[Instance]]]``; by default the version's checkpoint."""
+    BGR arrays) -> list[dict[task, list[Instance]]]``, or ``predict_for_review`` as the
+    Predictor has it; by default the version's checkpoint. ``rank``: place the queue's
+    ``diverse`` and ``mix`` orders afterwards (a caller that pre-annotates in chunks ranks
+    once at the end, with :func:`labeller.diversity.rank_queue`)."""
     version = get_model_version(ws, model_version)
     if predictor is None:
         path = version.checkpoint_path(ws)
@@ -281,8 +323,8 @@ def preannotate(ws: Workspace, model_version: str, images: Sequence[int] | None 
     for start in tqdm(range(0, len(todo), batch_size), desc=f"pre-annotate {model_version}",
                       unit="batch", leave=False, disable=None):
         chunk = todo[start:start + batch_size]
-        outputs = predictor.predict([read_bgr(ws.media_path(rows[i])) for i in chunk])
-        for image_id, output in zip(chunk, outputs, strict=True):
+        outputs = _predict(predictor, [read_bgr(ws.media_path(rows[i])) for i in chunk])
+        for image_id, (output, signals) in zip(chunk, outputs, strict=True):
             image = rows[image_id]
             proposals = []
             for task, instances in output.items():
@@ -296,8 +338,20 @@ def preannotate(ws: Workspace, model_version: str, images: Sequence[int] | None 
                         report.dropped[f"{task}: unusable prediction"] += 1
                     else:
                         proposals.append(proposal)
-            store_proposals(ws, image_id, version.id, proposals, report, include_reviewed)
+            store_proposals(ws, image_id, version.id, proposals, report, include_reviewed,
+                            signals)
+    if rank and report.stored:
+        rank_queue(ws)
     return report
+
+
+def _predict(predictor, images: list) -> list[tuple[dict, ImageSignals]]:
+    """Per image, task -> instances and the image's signals (empty where the predictor
+    reports only instances)."""
+    if not hasattr(predictor, "predict_for_review"):
+        return [(output, ImageSignals()) for output in predictor.predict(images)]
+    return [(p.instances, ImageSignals(p.pooled, sum(p.low_confidence.values())))
+            for p in predictor.predict_for_review(images)]
 
 
 def import_predictions(ws: Workspace, folder: Path, model_version: str,

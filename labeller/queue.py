@@ -6,6 +6,11 @@ UPDATE that takes the image's lock, so two annotators never get the same image.
 
 - ``label``: images nobody has reviewed, highest ``priority`` first (0 unless set with
   :func:`set_priorities`), then most uncertain first.
+- ``uncertain``: unreviewed images the model was least sure of when it pre-annotated them
+  first (``doubt``, :mod:`labeller.doubt`).
+- ``diverse``: unreviewed images unlike those already reviewed first (``diverse_rank``,
+  :mod:`labeller.diversity`).
+- ``mix``: unsure images among those unlike what is reviewed (``mix_rank``).
 - ``review-errors``: images where a person and the model disagree, or a consistency
   check fails; most problems first.
 - ``occluded-piles``: unreviewed images with an occluded garment, most uncertain first.
@@ -27,7 +32,18 @@ from labeller.shapes import utcnow
 from labeller.workspace import Workspace
 from model.errors import TeelabError
 
-MODES = ("label", "review-errors", "occluded-piles", "random")
+MODES = ("label", "uncertain", "diverse", "mix", "review-errors", "occluded-piles", "random")
+# What each order serves first, in a line (the queue panel shows it).
+MODE_HELP = {
+    "label": "unreviewed images, priority first, then the least sure proposal",
+    "uncertain": "unreviewed images the model was least sure of (scores, class ties, "
+                 "masks, state/layer disagreement, low-confidence guesses)",
+    "diverse": "unreviewed images most unlike those already reviewed",
+    "mix": "unsure images among those most unlike what is reviewed",
+    "review-errors": "images where a person and the model disagree, or a check fails",
+    "occluded-piles": "unreviewed piles with an occluded garment",
+    "random": "any image, uniformly at random",
+}
 # Candidates read per query; a few may be taken by others between the read and the lock.
 CANDIDATES = 8
 RANDOM_DRAWS = 32
@@ -43,6 +59,12 @@ def _candidates(session: Session, user: str, mode: str, skip: Collection[int]) -
     if mode == "label":
         query = query.where(Image.status == "unreviewed").order_by(
             Image.priority.desc(), Image.uncertainty.desc(), Image.id)
+    elif mode == "uncertain":
+        query = query.where(Image.status == "unreviewed").order_by(Image.doubt.desc(), Image.id)
+    elif mode == "diverse":
+        query = query.where(Image.status == "unreviewed").order_by(Image.diverse_rank, Image.id)
+    elif mode == "mix":
+        query = query.where(Image.status == "unreviewed").order_by(Image.mix_rank, Image.id)
     elif mode == "review-errors":
         query = query.where(Image.error_count > 0).order_by(Image.error_count.desc(), Image.id)
     elif mode == "occluded-piles":

@@ -19,16 +19,19 @@ from pycocotools import mask as mask_utils
 @dataclass(frozen=True)
 class MaskCrop:
     """``window`` (rows, cols) bool is the mask at rows ``row0:row0 + rows`` and columns
-    ``col0:col0 + cols`` of an image of ``shape`` (h, w); the rest is False."""
+    ``col0:col0 + cols`` of an image of ``shape`` (h, w); the rest is False. ``quality``
+    is how sure the mask's pixels are, 0..1: the mean of ``|2p - 1|`` over the window's
+    probabilities (1 where every pixel is clearly in or out; a box's filled mask is 1)."""
 
     window: np.ndarray
     row0: int
     col0: int
     shape: tuple[int, int]
+    quality: float = 1.0
 
     @classmethod
     def empty(cls, shape: tuple[int, int]) -> MaskCrop:
-        return cls(np.zeros((0, 0), dtype=bool), 0, 0, shape)
+        return cls(np.zeros((0, 0), dtype=bool), 0, 0, shape, 0.0)
 
     def full(self) -> np.ndarray:
         """The (h, w) bool mask."""

@@ -23,7 +23,9 @@ class Detections:
     """One image's kept detections for one task, in letterboxed input pixels, best first.
 
     ``boxes`` (n, 4) xyxy, ``scores`` (n,), ``classes`` (n,) long, ``mask_coef`` (n, 32)
-    for segment tasks, ``keypoints`` (n, K, 3) for pose tasks (x, y, visibility).
+    for segment tasks, ``keypoints`` (n, K, 3) for pose tasks (x, y, visibility),
+    ``margins`` (n,) the best class score less the second best (the score itself where the
+    task has one class): near 0 where two classes tie.
     """
 
     boxes: torch.Tensor
@@ -31,6 +33,7 @@ class Detections:
     classes: torch.Tensor
     mask_coef: torch.Tensor | None = None
     keypoints: torch.Tensor | None = None
+    margins: torch.Tensor | None = None
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float,
@@ -92,8 +95,17 @@ def select_detections(output: dict, conf: float = 0.25, iou: float = 0.7, max_de
             boxes=boxes[keep], scores=scores[keep], classes=classes[keep],
             mask_coef=output["mask_coef"][i][anchors] if "mask_coef" in output else None,
             keypoints=output["kpts"][i][anchors] if "kpts" in output else None,
+            margins=_margins(output["scores"][i][anchors]),
         ))
     return results
+
+
+def _margins(scores: torch.Tensor) -> torch.Tensor:
+    """(n, nc) class scores -> (n,) best less second best."""
+    if scores.shape[-1] < 2:
+        return scores[:, 0] if scores.numel() else scores.new_zeros(0)
+    top = scores.topk(2, dim=-1).values
+    return top[:, 0] - top[:, 1]
 
 
 def decode_masks(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,
@@ -107,7 +119,8 @@ def decode_masks(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,
 
 def decode_mask_crops(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,
                       input_shape: tuple[int, int], orig_shape: tuple[int, int], ratio: float,
-                      pad: tuple[float, float], threshold: float = 0.5) -> list[MaskCrop]:
+                      pad: tuple[float, float], threshold: float = 0.5,
+                      with_quality: bool = False) -> list[MaskCrop]:
     """Instance masks on the original image, each as the window of its box.
 
     proto (32, mh, mw) prototypes of one image; coef (n, 32) mask coefficients; boxes
@@ -123,6 +136,9 @@ def decode_mask_crops(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tens
     The sampling is an affine map, so one ``cv2.warpAffine`` per instance fills its
     window. OpenCV rounds bilinear positions to 1/32 of a prototype cell; against exact
     sampling that flips about one pixel in ten million.
+
+    ``with_quality``: also fill each crop's ``quality`` from its window's probabilities
+    (one more pass over the window, so only where a caller asks; pre-annotation does).
     """
     count = coef.shape[0]
     if count == 0:
@@ -143,7 +159,8 @@ def decode_mask_crops(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tens
         sampled = cv2.warpAffine(probs[k], to_proto, (col1 - col0, row1 - row0),
                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REPLICATE)
-        crops.append(MaskCrop(sampled > threshold, row0, col0, orig_shape))
+        quality = float(np.abs(2.0 * sampled - 1.0).mean()) if with_quality else 1.0
+        crops.append(MaskCrop(sampled > threshold, row0, col0, orig_shape, quality))
     return crops
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import cv2
@@ -25,24 +26,31 @@ class Instance:
     ``box`` (x1, y1, x2, y2); ``polygon`` (P, 2) float32: the mask's largest outline for
     segment tasks (empty if the mask came out empty), the box's corners otherwise;
     ``mask`` (h, w) bool (the filled box for detect and pose tasks); ``rle`` the mask as
-    compressed COCO RLE; ``keypoints`` (K, 3) x, y, visibility in 0..1, pose tasks only.
+    compressed COCO RLE; ``keypoints`` (K, 3) x, y, visibility in 0..1, pose tasks only;
+    ``margin`` the best class score less the second best (None where unknown);
+    ``mask_quality`` how sure the mask's pixels are, 0..1 (see :class:`MaskCrop`).
 
     The Predictor gives the mask as its box's window (``crop``); the full mask, the RLE
     and the polygon are made from it the first time they are read, so that a caller who
     wants only the RLE (scoring, ``teelab predict``) never pays for the others.
     """
 
-    __slots__ = ("class_id", "class_name", "score", "box", "keypoints", "_polygon", "_mask", "_crop")
+    __slots__ = ("class_id", "class_name", "score", "box", "keypoints", "margin", "_polygon",
+                 "_mask", "_crop")
 
     def __init__(self, class_id: int, class_name: str, score: float,
                  box: tuple[float, float, float, float], polygon: np.ndarray | None = None,
                  mask: np.ndarray | None = None, keypoints: np.ndarray | None = None,
-                 crop: MaskCrop | None = None) -> None:
+                 crop: MaskCrop | None = None, margin: float | None = None) -> None:
         if mask is None and crop is None:
             raise ValueError("an Instance needs a mask or a crop")
         self.class_id, self.class_name, self.score, self.box = class_id, class_name, score, box
-        self.keypoints = keypoints
+        self.keypoints, self.margin = keypoints, margin
         self._polygon, self._mask, self._crop = polygon, mask, crop
+
+    @property
+    def mask_quality(self) -> float:
+        return self._crop.quality if self._crop is not None else 1.0
 
     @property
     def polygon(self) -> np.ndarray:
@@ -65,6 +73,27 @@ class Instance:
     def __repr__(self) -> str:
         return (f"Instance({self.class_name!r}, score={self.score:.3f}, "
                 f"box={tuple(round(v, 1) for v in self.box)})")
+
+
+# Review predictions also count the detections between this score and ``conf``.
+LOW_CONF = 0.05
+
+
+@dataclass
+class ReviewPrediction:
+    """What pre-annotation needs of one image: the instances (as :meth:`Predictor.predict`
+    gives them), the backbone's features pooled over the image (P3, P4 and P5 averaged over
+    their pixels, side by side), and per task the detections scoring from ``LOW_CONF`` up
+    to the Predictor's ``conf``, which were left out."""
+
+    instances: dict[str, list[Instance]]
+    pooled: np.ndarray | None = None
+    low_confidence: dict[str, int] = field(default_factory=dict)
+
+
+def _subset(detections: Detections, keep: torch.Tensor) -> Detections:
+    values = {f.name: getattr(detections, f.name) for f in fields(detections)}
+    return Detections(**{k: v[keep] if v is not None else None for k, v in values.items()})
 
 
 def _as_bgr(image: np.ndarray, index: int) -> np.ndarray:
@@ -132,6 +161,16 @@ class Predictor:
     def predict(self, images: np.ndarray | list[np.ndarray], tasks: list[str] | None = None,
                 progress: bool = False) -> list[dict[str, list[Instance]]]:
         """One BGR image (h, w, 3) or a list of them -> per image, task -> instances (best first)."""
+        return [p.instances for p in self._predict_all(images, tasks, progress, review=False)]
+
+    def predict_for_review(self, images: list[np.ndarray]) -> list[ReviewPrediction]:
+        """:meth:`predict` for pre-annotation: each image's instances with their class
+        margins and mask qualities, its pooled backbone features, and how many detections
+        fell just under ``conf`` (see :class:`ReviewPrediction`)."""
+        return self._predict_all(images, None, False, review=True)
+
+    def _predict_all(self, images, tasks: list[str] | None, progress: bool,
+                     review: bool) -> list[ReviewPrediction]:
         if isinstance(images, np.ndarray) and images.ndim in (2, 3):
             images = [images]
         images = [_as_bgr(image, i) for i, image in enumerate(images)]
@@ -139,35 +178,52 @@ class Predictor:
         if unknown:
             raise TeelabError(f"unknown tasks {', '.join(unknown)}; the model has "
                               f"{', '.join(self.specs)}")
-        results: list[dict[str, list[Instance]]] = []
+        results: list[ReviewPrediction] = []
         starts = range(0, len(images), self.batch_size)
         for start in tqdm(starts, desc="predict", unit="batch", disable=not progress):
-            results += self._predict_batch(images[start:start + self.batch_size], tasks)
+            results += self._predict_batch(images[start:start + self.batch_size], tasks, review)
         return results
 
-    def _predict_batch(self, images: list[np.ndarray], tasks: list[str] | None
-                       ) -> list[dict[str, list[Instance]]]:
+    def _predict_batch(self, images: list[np.ndarray], tasks: list[str] | None,
+                       review: bool = False) -> list[ReviewPrediction]:
         prepared = [letterbox(image, self.imgsz) for image in images]
         inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
+        pooled: list[torch.Tensor] = []
+        backbone = getattr(self.model, "backbone", None) if review else None
+        hook = backbone.register_forward_hook(
+            lambda _m, _i, out: pooled.append(torch.cat([f.float().mean(dim=(2, 3)) for f in out], 1))
+        ) if backbone is not None else None
+        conf = min(self.conf, LOW_CONF) if review else self.conf
+        try:
+            with torch.inference_mode():
+                outputs = self.model(inputs, tasks=tasks) if tasks else self.model(inputs)
+        finally:
+            if hook is not None:
+                hook.remove()
         with torch.inference_mode():
-            outputs = self.model(inputs, tasks=tasks) if tasks else self.model(inputs)
-            per_image: list[dict[str, list[Instance]]] = [{} for _ in images]
+            per_image = [ReviewPrediction({}, pooled[0][i].cpu().numpy() if pooled else None)
+                         for i in range(len(images))]
             for task, output in outputs.items():
-                kept = select_detections(output, self.conf, self.iou, self.max_det, self.agnostic)
+                kept = select_detections(output, conf, self.iou, self.max_det, self.agnostic)
                 for i, detections in enumerate(kept):
+                    if review:
+                        sure = detections.scores > self.conf
+                        per_image[i].low_confidence[task] = int((~sure).sum())
+                        detections = _subset(detections, sure)
                     _, ratio, pad = prepared[i]
                     proto = output["proto"][i] if "proto" in output else None
-                    per_image[i][task] = self._instances(
-                        self.specs[task], detections, proto, images[i].shape[:2], ratio, pad)
+                    per_image[i].instances[task] = self._instances(
+                        self.specs[task], detections, proto, images[i].shape[:2], ratio, pad,
+                        review)
         return per_image
 
     def _instances(self, spec: TaskSpec, detections: Detections, proto: torch.Tensor | None,
-                   orig_shape: tuple[int, int], ratio: float, pad: tuple[int, int]
-                   ) -> list[Instance]:
+                   orig_shape: tuple[int, int], ratio: float, pad: tuple[int, int],
+                   with_quality: bool = False) -> list[Instance]:
         boxes = boxes_to_original(detections.boxes.float(), ratio, pad, orig_shape)
         if spec.type == "segment":
             crops = decode_mask_crops(proto, detections.mask_coef, boxes, (self.imgsz, self.imgsz),
-                                      orig_shape, ratio, pad)
+                                      orig_shape, ratio, pad, with_quality=with_quality)
         else:
             crops = box_mask_crops(boxes, orig_shape)
         keypoints = None
@@ -175,6 +231,8 @@ class Predictor:
             points = detections.keypoints.float()
             xy = points_to_original(points[..., :2], ratio, pad)
             keypoints = torch.cat((xy, points[..., 2:]), dim=-1).cpu().numpy()
+        margins = (detections.margins.tolist() if detections.margins is not None
+                   else [None] * len(boxes))
         instances = []
         for k, (box, score, class_id) in enumerate(zip(boxes.tolist(), detections.scores.tolist(),
                                                        detections.classes.tolist(), strict=True)):
@@ -184,6 +242,6 @@ class Predictor:
                 polygon = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], dtype=np.float32)
             instances.append(Instance(
                 class_id=int(class_id), class_name=spec.classes[int(class_id)], score=float(score),
-                box=tuple(box), polygon=polygon, crop=crops[k],
+                box=tuple(box), polygon=polygon, crop=crops[k], margin=margins[k],
                 keypoints=None if keypoints is None else keypoints[k]))
         return instances
