@@ -344,6 +344,7 @@ class RetrainJob:
     def preannotate(self, name: str, device: str) -> int:
         """Pre-annotates the unreviewed images with ``name``, in chunks so the progress
         shows; images someone holds are skipped (their proposals wait for the next run)."""
+        from labeller.diversity import rank_queue
         from labeller.preannotate import images_to_preannotate, preannotate
         from model.predictor import Predictor
 
@@ -354,8 +355,10 @@ class RetrainJob:
         for start in range(0, len(todo), PREANNOTATE_CHUNK):
             self.phase("pre-annotating", preannotated=start, to_preannotate=len(todo))
             report = preannotate(self.ws, name, images=todo[start:start + PREANNOTATE_CHUNK],
-                                 predictor=predictor)
+                                 predictor=predictor, rank=False)
             stored += report.stored
+        if stored:
+            rank_queue(self.ws)  # once, after every chunk
         return stored
 
 

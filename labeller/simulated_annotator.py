@@ -15,6 +15,11 @@ Shapes are matched per shape-owning task (garments, then their parts under the g
 were matched to), greedily by IoU; a proposal "meets" a true shape at IoU >= ``MEET_IOU``.
 Afterwards the reviewed image holds one shape per true shape, each with the true classes
 and a mask at IoU >= ``ACCEPT_IOU`` of the truth, and nothing else.
+
+Only the tasks the dataset labels on an image are reviewed there (a task file that says
+``"labelled": false``, as synthetic piles of photo garments do for parts, leaves that
+task's proposals as they are and the task unlabelled, as a person reviewing only garments
+would); the image is marked reviewed for those tasks.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ class Truth:
     """Ground truth of one image: shape-owning task -> its true shapes."""
 
     shapes: dict[str, list[TrueShape]] = field(default_factory=dict)
+    tasks: set[str] | None = None  # the tasks labelled on the image; None: every task
 
 
 def read_truth(folder: Path, ws: Workspace) -> dict[str, Truth]:
@@ -76,6 +82,12 @@ def read_truth(folder: Path, ws: Workspace) -> dict[str, Truth]:
                 TrueShape(ann["id"], segmentation, classes, ann.get("garment_id")))
         for name in files.values():
             truths.setdefault(name, Truth())
+    for truth in truths.values():
+        truth.tasks = set()
+    for name, doc in docs.items():
+        for entry in doc["images"]:
+            if df.is_labelled(entry) and entry["file_name"] in truths:
+                truths[entry["file_name"]].tasks.add(name)
     return truths
 
 
@@ -98,11 +110,13 @@ class SimulatedAnnotator:
         record = load_image(self.ws, image_id)
         self._version = record.version
         matched: dict[tuple[str, int], int] = {}  # (task, true ann id) -> store shape id
-        owners = [t for t in self.ws.schema.tasks if t.owns_shapes]
+        self._tasks = set(self.ws.schema.names) if truth.tasks is None else set(truth.tasks)
+        owners = [t for t in self.ws.schema.tasks if t.owns_shapes and t.name in self._tasks]
         for task in sorted(owners, key=lambda t: t.parent is not None):
             record = load_image(self.ws, image_id)
             self._review_task(record, task, truth.shapes.get(task.name, []), matched)
-        self._do("done", edits.mark_reviewed)
+        self._image = image_id
+        self._do("done", edits.mark_reviewed, [t for t in self.ws.schema.names if t in self._tasks])
         return self.actions - before
 
     def _do(self, kind: str, edit, *args, **kwargs) -> edits.EditResult:
@@ -142,10 +156,10 @@ class SimulatedAnnotator:
         else:
             self._do("redraw", edits.replace_polygon, shape.id, true.polygon)
         for task, class_name in true.classes.items():
-            if shape.class_of(task) != class_name:
+            if task in self._tasks and shape.class_of(task) != class_name:
                 self._do("fix_class", edits.relabel, shape.id, task, class_name)
         for task, label in shape.labels.items():  # a label the truth does not have (a table's layer)
-            if task not in true.classes and label.status != "rejected":
+            if task in self._tasks and task not in true.classes and label.status != "rejected":
                 self._do("fix_class", edits.reject, shape.id, task)
 
 

@@ -66,6 +66,20 @@ def draw_learning_curve(lines: Series, out: Path, title: str,
     cv2.imwrite(str(out), canvas)
 
 
+def draw_panels(panels: list[tuple[str, Series, tuple[float, float] | None]], out: Path,
+                x_unit: str, size: tuple[int, int] = (460, 340)) -> None:
+    """Panels side by side, one per ``(title, lines, y range or None)``, on a shared x axis
+    (a count of ``x_unit``); ``size`` is one panel's."""
+    width, height = size
+    canvas = np.full((height, width * max(len(panels), 1), 3), 255, np.uint8)
+    xs = [x for _, lines, _ in panels for line in lines.values() for x, _ in line]
+    x_range = (min(xs, default=0.0), max(xs, default=1.0))
+    for index, (title, lines, y_range) in enumerate(panels):
+        _panel(canvas, (index * width, 0, (index + 1) * width, height), lines, title, x_range,
+               y_range=y_range, x_unit=x_unit)
+    cv2.imwrite(str(out), canvas)
+
+
 def _panel(canvas: np.ndarray, frame: tuple[int, int, int, int], lines: Series, title: str,
            x_range: tuple[float, float], y_range: tuple[float, float] | None = None,
            x_unit: str = "epoch") -> None:

@@ -222,8 +222,10 @@ class Predictor:
                    with_quality: bool = False) -> list[Instance]:
         boxes = boxes_to_original(detections.boxes.float(), ratio, pad, orig_shape)
         if spec.type == "segment":
+            # The quality pass only where asked (a plain predict keeps decode's signature).
+            extra = {"with_quality": True} if with_quality else {}
             crops = decode_mask_crops(proto, detections.mask_coef, boxes, (self.imgsz, self.imgsz),
-                                      orig_shape, ratio, pad, with_quality=with_quality)
+                                      orig_shape, ratio, pad, **extra)
         else:
             crops = box_mask_crops(boxes, orig_shape)
         keypoints = None

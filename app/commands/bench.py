@@ -1,4 +1,5 @@
-"""``teelab bench``: the seed paper's Table III on this machine."""
+"""``teelab bench``: the seed paper's Table III on this machine; ``teelab bench loop``: the
+labelling loop measured (:mod:`app.commands.bench_loop`)."""
 
 import argparse
 import json
@@ -24,6 +25,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="table: single- vs multi-task (Table III); fusion: folded batch norm "
                         "against a 3x3 convolution's throughput; all: both")
     p.add_argument("--json", action="store_true")
+    sub = p.add_subparsers(dest="bench_kind", metavar="loop")
+    from app.commands import bench_loop
+
+    bench_loop.add_arguments(sub.add_parser(
+        "loop", help="the loop measured: simulated review, real retrain, held-out mAP",
+        description="the loop measured: simulated review, real retrain, held-out mAP"))
 
 
 def check_device(name: str) -> None:
@@ -40,6 +47,10 @@ def check_device(name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "bench_kind", None) == "loop":
+        from app.commands import bench_loop
+
+        return bench_loop.run(args)
     from model.bench import machine_description, run_bench, run_fusion_bench
 
     specs = resolve_tasks(args.tasks)
