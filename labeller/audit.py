@@ -23,6 +23,12 @@ LABEL_FIELDS = ("id", "task_id", "class_id", "source", "status", "model_version_
                 "proposed_class_id", "polygon", "updated_by", "extra")
 # How far back undo and redo look in one user's history.
 HISTORY = 2000
+# Pre-annotation writes its audit rows as this prefix and the model version's name.
+MODEL_USER_PREFIX = "model:"
+
+
+def model_user(version_name: str) -> str:
+    return f"{MODEL_USER_PREFIX}{version_name}"
 
 
 def shape_snapshot(shape: Shape) -> dict:

@@ -144,7 +144,7 @@ def store_proposals(ws: Workspace, image_id: int, version: ModelVersion | int,
     """Replaces the image's untouched proposals by ``proposals`` from model ``version``,
     and stores the image's doubt and embedding (from ``signals``, where given)."""
     version_id = version if isinstance(version, int) else version.id
-    user = f"model:{report.model_version}"
+    user = audit.model_user(report.model_version)
     with ws.write() as session:
         conditions = [Image.id == image_id, free_for(user, utcnow()),
                       or_(Image.model_version_id.is_(None), Image.model_version_id != version_id)]

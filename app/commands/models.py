@@ -1,6 +1,7 @@
 """``teelab models``: the workspace's model versions, training runs and retrain schedule.
 
-    teelab models list                      versions: parent, status, mAP per task, gate reason
+    teelab models list                      versions: parent, status, actions per reviewed
+                                            image its proposals needed, mAP per task, gate reason
     teelab models promote VERSION           make VERSION active (promote or roll back), then
                                             pre-annotate the unreviewed images with it
     teelab models preannotate [VERSION]     pre-annotate the unreviewed images (default: active)
@@ -47,12 +48,23 @@ def _score(metrics: dict, task: str) -> str:
 
 
 def _version_rows(ws) -> list[dict]:
+    from labeller.effort import VersionEffort, effort_by_version
     from labeller.versions import list_model_versions
 
+    efforts = effort_by_version(ws)
     return [{"name": v.name, "parent": v.parent, "status": v.status, "metrics": v.metrics,
              "reason": v.meta.get("reason"), "checkpoint": v.checkpoint,
-             "created": v.created_at.isoformat(timespec="seconds")}
+             "created": v.created_at.isoformat(timespec="seconds"),
+             "effort": efforts.get(v.name, VersionEffort()).to_json()}
             for v in list_model_versions(ws)]
+
+
+def effort_text(effort: dict) -> str:
+    """``actions/image 4.20 over 20 reviews``, or that no review used the version yet."""
+    if not effort["reviewed_images"]:
+        return "no reviews of its proposals yet"
+    return (f"actions/image {effort['actions_per_image']:.2f} over "
+            f"{effort['reviewed_images']} reviews")
 
 
 def _print_versions(rows: list[dict]) -> None:
@@ -62,7 +74,7 @@ def _print_versions(rows: list[dict]) -> None:
         tasks = row["metrics"].get("tasks") or {}
         scores = "  ".join(s for s in (_score(row["metrics"], t) for t in tasks) if s)
         print(f"{row['name']:<16} {row['status']:<10} parent={row['parent'] or '-':<12} "
-              f"{('mask mAP50-95 ' + scores) if scores else ''}")
+              f"{effort_text(row['effort'])}  {('mask mAP50-95 ' + scores) if scores else ''}")
         if row["reason"]:
             print(f"{'':<16} {row['reason']}")
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from app.argtypes import port
 from app.commands.workspace_args import add_workspace_arguments
+from labeller.queue import MODES
 from model.errors import TeelabError
 
 
@@ -37,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_workspace_arguments(p)
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=port, default=8080)
+    p.add_argument("--queue", choices=MODES, default="label", metavar="ORDER",
+                   help=f"the queue order each annotator starts in: {', '.join(MODES)} "
+                        "(default label; the queue panel switches it)")
     add_token_arguments(p)
 
 
@@ -44,5 +48,5 @@ def run(args: argparse.Namespace) -> int:
     from app.ui.server import serve
 
     serve(workspace=args.workspace, db_url=args.db, host=args.host, port=args.port,
-          token=resolve_token(args))
+          token=resolve_token(args), queue=args.queue)
     return 0

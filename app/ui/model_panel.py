@@ -1,6 +1,7 @@
-"""The model panel: the active model version and its validation mAP per task, the
-pre-annotate and retrain buttons with a progress bar and a status line, and the
-training curves as a uPlot chart."""
+"""The model panel: the active model version and its validation mAP per task, the effort
+each version's proposals needed (mean actions per reviewed image, from the audit log), the
+pre-annotate and retrain buttons with a progress bar and a status line, and the training
+curves as a uPlot chart."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import viser.uplot as uplot
 
 from app.ui.text import as_text
 from labeller import versions
+from labeller.effort import effort_by_version
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths
 
@@ -31,6 +33,8 @@ class ModelSummary:
     curves: dict[str, list[float]] = field(default_factory=dict)  # series -> values per epoch
     can_preannotate: bool = False
     note: str = ""
+    # (version, status, mean actions per reviewed image, reviews), versions with reviews
+    effort: list[tuple[str, str, float, int]] = field(default_factory=list)
 
 
 def read_curves(metrics_file: Path, limit: int = 6) -> dict[str, list[float]]:
@@ -76,7 +80,16 @@ def model_summary(ws: Workspace) -> ModelSummary:
     return ModelSummary(active.name, status=active.status,
                         map50=map50_per_task(active.metrics, ws.schema.names), curves=curves,
                         can_preannotate=reason is None,
-                        note=f"Pre-annotation: not available ({reason})." if reason else "")
+                        note=f"Pre-annotation: not available ({reason})." if reason else "",
+                        effort=version_effort(ws))
+
+
+def version_effort(ws: Workspace) -> list[tuple[str, str, float, int]]:
+    """Per version whose proposals were reviewed: name, status, mean actions per image,
+    reviews; oldest version first."""
+    efforts = effort_by_version(ws)
+    return [(v.name, v.status, efforts[v.name].per_image, efforts[v.name].images)
+            for v in versions.list_model_versions(ws) if v.name in efforts]
 
 
 def model_unusable(ws: Workspace, active) -> str | None:
@@ -107,7 +120,13 @@ def summary_markdown(summary: ModelSummary) -> str:
         return "**Active model:** none yet." + note
     rows = "\n".join(f"| {as_text(task)} | {value:.3f} |" for task, value in summary.map50.items())
     table = f"\n\n| task | val mask mAP50 |\n|---|---|\n{rows}" if rows else ""
-    return f"**Active model:** {as_text(summary.name)} ({as_text(summary.status)}){table}{note}"
+    effort = "\n".join(f"| {as_text(name)} | {as_text(status)} | {per_image:.2f} | {reviews} |"
+                       for name, status, per_image, reviews in summary.effort)
+    if effort:
+        effort = ("\n\n| version | status | actions / reviewed image | reviews |\n"
+                  f"|---|---|---|---|\n{effort}")
+    return (f"**Active model:** {as_text(summary.name)} ({as_text(summary.status)})"
+            f"{table}{effort}{note}")
 
 
 class ModelPanel:

@@ -10,7 +10,7 @@ import viser
 from app.ui.text import as_text
 from app.ui.views import ImageView
 from labeller import locks, queue
-from labeller.queue import MODES
+from labeller.queue import MODE_HELP, MODES
 from model.errors import TeelabError
 
 if TYPE_CHECKING:
@@ -26,6 +26,11 @@ def progress_markdown(progress: Mapping[str, tuple[int, int]]) -> str:
     total = sum(t for _, t in progress.values())
     rows.append(f"| **all** | **{done} / {total}** |")
     return "| split | reviewed |\n|---|---|\n" + "\n".join(rows)
+
+
+def order_markdown(mode: str) -> str:
+    """The active queue order and what it serves first."""
+    return f"**Order:** {as_text(mode)}: {as_text(MODE_HELP.get(mode, ''))}"
 
 
 def image_markdown(view: ImageView | None, position: str = "") -> str:
@@ -44,6 +49,7 @@ class QueuePanel:
             self.image = gui.add_markdown(image_markdown(None))
             self.mode = gui.add_dropdown("Mode", list(MODES), initial_value=mode)
             self.mode.on_update(lambda e: e.client is not None and act("set_mode", self.mode.value))
+            self.order = gui.add_markdown(order_markdown(mode))
             self.moves = gui.add_button_group("Move", ["Prev (P)", "Next (N)", "Done (Shift+N)"])
             self.moves.on_click(lambda e: act({"Prev (P)": "previous_image",
                                                "Next (N)": "next_image",
@@ -52,6 +58,9 @@ class QueuePanel:
             gui.add_button("Open").on_click(lambda _e: act("open_image", self.goto.value.strip()))
             self.bar = gui.add_progress_bar(0.0)
             self.progress = gui.add_markdown(progress_markdown({}))
+
+    def show_order(self, mode: str) -> None:
+        self.order.content = order_markdown(mode)
 
     def show_image(self, view: ImageView | None, position: str = "") -> None:
         self.image.content = image_markdown(view, position)
@@ -88,6 +97,7 @@ class QueueWalker:
                 if mode != self.mode:
                     s.notify(f"Nothing in the {self.mode} queue", f"Showing the {mode} queue.")
                     self.mode = s.queue_panel.mode.value = mode
+                    s.queue_panel.show_order(mode)
                 self.go_to(image_id)
                 return
         self._show_empty()
@@ -140,6 +150,7 @@ class QueueWalker:
     def set_mode(self, mode: str) -> None:
         """Switches queue; the image on screen stays eligible (it is held by this user)."""
         self.mode = mode
+        self.session.queue_panel.show_order(mode)
         self.next(mode, skip=[])
 
     def _show_empty(self) -> None:

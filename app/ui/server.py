@@ -74,8 +74,8 @@ def check_bind(host: str, token: str | None) -> None:
 class Hub:
     """What every client shares. ``lock`` guards ``sessions``."""
 
-    def __init__(self, ws: Workspace, token: str | None) -> None:
-        self.ws, self.token = ws, token
+    def __init__(self, ws: Workspace, token: str | None, queue: str = "label") -> None:
+        self.ws, self.token, self.queue = ws, token, queue
         self.layout = TaskLayout.of(ws)
         self.pixels = PixelCache(ws)
         self.lock = threading.Lock()
@@ -203,11 +203,12 @@ class Hub:
 
 
 def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str | None,
-          stop: threading.Event | None = None) -> None:
-    """Runs the UI until ``stop`` is set (or forever)."""
+          stop: threading.Event | None = None, queue: str = "label") -> None:
+    """Runs the UI until ``stop`` is set (or forever); annotators start in queue order
+    ``queue``."""
     check_bind(host, token)
     ws = Workspace.open_or_create(workspace, db_url)
-    hub = Hub(ws, token)
+    hub = Hub(ws, token, queue)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(titlebar_content=None, control_layout="fixed",
                                control_width="large", show_share_button=False)
@@ -239,8 +240,8 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
     scheduler = retrain.RetrainScheduler(ws, on_change=hub.run_changed).start()
     model = hub.model_summary()
     usable = "" if model.can_preannotate else f" ({model.note or 'not usable'})"
-    print(f"teelab: serving {workspace} at http://{host}:{port}; active model: "
-          f"{model.name or 'none'}{usable}", flush=True)
+    print(f"teelab: serving {workspace} at http://{host}:{port}; queue order {queue}; "
+          f"active model: {model.name or 'none'}{usable}", flush=True)
     try:
         stop.wait()
     finally:

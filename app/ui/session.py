@@ -54,7 +54,7 @@ class AnnotatorSession:
         self.selected: int | None = None
         self.vertex: int | None = None
         self.draw = DrawMode(self)
-        self.walker = QueueWalker(self)
+        self.walker = QueueWalker(self, hub.queue)
         self._id_map = None
         self._pickable: list[ShapeView] = []
 

@@ -1,0 +1,67 @@
+"""Effort per model version: how many actions a reviewed image took, from the audit log.
+
+Every image's log is read in order. A pre-annotation row (written by ``model:VERSION``)
+says whose proposals the image holds from then on; every row a person writes after it
+(accept, relabel, redraw, reject, draw, undo, ...) is an action, and the ``mark_reviewed``
+row (the "done") closes the review, counted as one action too. That review's actions go
+to the version whose proposals the image held. Reviews of images no model pre-annotated
+count for no version. The simulated annotator writes the same rows as a person, so its
+reviews count the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import select
+
+from db.models import AuditEntry
+from labeller.audit import MODEL_USER_PREFIX
+from labeller.workspace import Workspace
+
+REVIEWED = "mark_reviewed"
+READ_BATCH = 50_000
+
+
+@dataclass
+class VersionEffort:
+    images: int = 0     # reviews of images holding this version's proposals
+    actions: int = 0    # the actions those reviews took, "done" included
+
+    @property
+    def per_image(self) -> float | None:
+        return self.actions / self.images if self.images else None
+
+    def to_json(self) -> dict:
+        per_image = self.per_image
+        return {"reviewed_images": self.images, "actions": self.actions,
+                "actions_per_image": None if per_image is None else round(per_image, 3)}
+
+
+def effort_by_version(ws: Workspace) -> dict[str, VersionEffort]:
+    """Model version name -> the effort its proposals needed in real reviews."""
+    efforts: dict[str, VersionEffort] = {}
+    holding: dict[int, tuple[str | None, int]] = {}  # image -> (version, actions so far)
+    last = 0
+    while True:  # in id order, a batch at a time, so a long log never sits in memory whole
+        with ws.session() as session:
+            rows = session.execute(
+                select(AuditEntry.id, AuditEntry.image_id, AuditEntry.user, AuditEntry.action)
+                .where(AuditEntry.image_id.is_not(None), AuditEntry.id > last)
+                .order_by(AuditEntry.id).limit(READ_BATCH)).all()
+        if not rows:
+            return efforts
+        last = rows[-1].id
+        for _id, image_id, user, action in rows:
+            version, actions = holding.get(image_id, (None, 0))
+            if user.startswith(MODEL_USER_PREFIX):
+                holding[image_id] = (user[len(MODEL_USER_PREFIX):], 0)
+                continue
+            actions += 1
+            if action == REVIEWED:
+                if version is not None:
+                    effort = efforts.setdefault(version, VersionEffort())
+                    effort.images += 1
+                    effort.actions += actions
+                actions = 0
+            holding[image_id] = (version, actions)
