@@ -1,8 +1,9 @@
 """The ``diverse`` and ``mix`` queue orders: images unlike those already reviewed.
 
 At pre-annotation each image gets an embedding: the backbone's features pooled over the
-image (:class:`model.predictor.ReviewPrediction`), cut to ``DIMS`` numbers by a fixed
-random projection (distances survive it, Johnson-Lindenstrauss) and scaled to length 1.
+image (:class:`model.predictor.ReviewPrediction`), scaled to length 1 and cut to ``DIMS``
+numbers by a fixed random orthonormal projection (distances survive it up to the usual
+Johnson-Lindenstrauss spread), then scaled to length 1 again.
 
 A ranking pass (:func:`rank_queue`, run at the end of pre-annotation) then orders the
 unreviewed images once, so each order stays one indexed query on the image rows:
@@ -40,10 +41,17 @@ def embedding(pooled: np.ndarray) -> list[float]:
     """The stored embedding of pooled backbone features (any length): ``DIMS`` floats."""
     features = np.asarray(pooled, dtype=np.float64).ravel()
     features = features / (np.linalg.norm(features) or 1.0)
-    projection = np.random.default_rng(PROJECTION_SEED).standard_normal((features.size, DIMS))
-    vector = features @ projection
+    vector = features @ _projection(features.size)
     vector /= np.linalg.norm(vector) or 1.0
     return [round(float(v), 5) for v in vector]
+
+
+def _projection(size: int) -> np.ndarray:
+    """(size, DIMS): a fixed random rotation onto ``DIMS`` axes (orthonormal columns, so
+    short vectors keep their distances exactly and long ones are cut down evenly)."""
+    gaussian = np.random.default_rng(PROJECTION_SEED).standard_normal((max(size, DIMS), DIMS))
+    basis, _ = np.linalg.qr(gaussian)
+    return basis[:size]
 
 
 def greedy_order(candidates: np.ndarray, seeds: np.ndarray, weights: np.ndarray | None = None,
