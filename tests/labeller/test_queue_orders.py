@@ -14,6 +14,7 @@ from labeller import edits
 from labeller.diversity import rank_queue
 from labeller.doubt import image_doubt
 from labeller.importer import import_source
+from labeller.locks import release_image
 from labeller.preannotate import ImageSignals, PreannotateReport, Proposal, store_proposals
 from labeller.queue import next_image
 from labeller.records import load_image
@@ -114,7 +115,7 @@ def test_mix_serves_unsure_images_among_the_unlike_ones(workspace, tmp_path):  #
     ids = _clustered(ws, tmp_path)
     # a3 is the least sure of all, but looks like the reviewed a1: uncertain takes it first,
     # mix takes the unsure image of a look nobody reviewed (b2).
-    assert next_image(ws, "carl", "uncertain") == ids["a3"]
-    next_image(ws, "carl", "uncertain", skip=[ids["a3"]])  # carl lets a3 go
     served = _serve(ws, "mix", 6)
     assert served[0] == ids["b2"] and served.index(ids["c1"]) < served.index(ids["a2"])
+    release_image(ws, "ann")
+    assert next_image(ws, "carl", "uncertain") == ids["a3"]
