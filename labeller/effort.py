@@ -4,8 +4,9 @@ Every image's log is read in order. A pre-annotation row (written by ``model:VER
 says whose proposals the image holds from then on; every row a person writes after it
 (accept, relabel, redraw, reject, draw, undo, ...) is an action, and the ``mark_reviewed``
 row (the "done") closes the review, counted as one action too. That review's actions go
-to the version whose proposals the image held. Reviews of images no model pre-annotated
-count for no version. The simulated annotator writes the same rows as a person, so its
+to the version whose proposals the image held. Undoing the "done" opens that review again
+(its actions carry on, the undo among them) and redoing it closes it again, so an image
+counts once per review. Reviews of images no model pre-annotated count for no version. The simulated annotator writes the same rows as a person, so its
 reviews count the same way.
 """
 
@@ -42,26 +43,44 @@ def effort_by_version(ws: Workspace) -> dict[str, VersionEffort]:
     """Model version name -> the effort its proposals needed in real reviews."""
     efforts: dict[str, VersionEffort] = {}
     holding: dict[int, tuple[str | None, int]] = {}  # image -> (version, actions so far)
+    done_rows: set[int] = set()                       # every "done" row seen
+    closed: dict[int, tuple[str | None, int]] = {}   # "done" row -> the review it counts
     last = 0
     while True:  # in id order, a batch at a time, so a long log never sits in memory whole
         with ws.session() as session:
             rows = session.execute(
-                select(AuditEntry.id, AuditEntry.image_id, AuditEntry.user, AuditEntry.action)
+                select(AuditEntry.id, AuditEntry.image_id, AuditEntry.user, AuditEntry.action,
+                       AuditEntry.target_id)
                 .where(AuditEntry.image_id.is_not(None), AuditEntry.id > last)
                 .order_by(AuditEntry.id).limit(READ_BATCH)).all()
         if not rows:
             return efforts
         last = rows[-1].id
-        for _id, image_id, user, action in rows:
+        for row_id, image_id, user, action, target in rows:
             version, actions = holding.get(image_id, (None, 0))
             if user.startswith(MODEL_USER_PREFIX):
                 holding[image_id] = (user[len(MODEL_USER_PREFIX):], 0)
                 continue
             actions += 1
-            if action == REVIEWED:
-                if version is not None:
-                    effort = efforts.setdefault(version, VersionEffort())
-                    effort.images += 1
-                    effort.actions += actions
+            done = row_id if action == REVIEWED else None
+            if action == "redo" and target in done_rows and target not in closed:
+                done = target  # the "done" is back: the same review closes again
+            if action == "undo" and target in closed:  # the review is open again
+                version, counted = closed.pop(target)
+                _count(efforts, version, -1, -counted)
+                actions += counted
+            elif done is not None:
+                _count(efforts, version, 1, actions)
+                done_rows.add(done)
+                closed[done] = (version, actions)
                 actions = 0
             holding[image_id] = (version, actions)
+
+
+def _count(efforts: dict[str, VersionEffort], version: str | None, images: int,
+           actions: int) -> None:
+    if version is None:
+        return
+    effort = efforts.setdefault(version, VersionEffort())
+    effort.images += images
+    effort.actions += actions
