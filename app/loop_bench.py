@@ -16,7 +16,10 @@ From a labelled dataset folder DIR:
    image the annotator needs on the held-out images with the active model's proposals
    (a scratch copy of a held-out workspace, so the same images measure every model).
 
-Round 0 is the start model, before any review.
+Round 0 is the start model, before any review. The document so far is written to
+``OUT/loop.json`` after every round, and held-out scores are kept in
+``OUT/heldout-scores.json`` by checkpoint content, so a run stopped half way leaves its
+rounds behind and a second run with the same OUT scores no model twice.
 """
 
 from __future__ import annotations
@@ -138,16 +141,19 @@ class HeldOut:
     def __init__(self, folder: Path, root: Path, tasks: list[str], device: str) -> None:
         self.folder, self.root, self.tasks, self.device = folder, root, tasks, device
         self.template = root / "heldout-ws"
-        self.cache: dict[str, dict] = {}
+        self.cache_file = root / "heldout-scores.json"
+        self.cache: dict[str, dict] = (dsf.read_json(self.cache_file)
+                                       if self.cache_file.is_file() else {})
         if not self.template.exists():
             with Workspace.create(self.template) as ws:
                 import_source(ws, images_only(folder, _names(folder), root / "heldout-images"),
                               "images")
 
     def score(self, checkpoint: Path) -> dict:
-        key = hashlib.sha1(checkpoint_paths(checkpoint)[0].read_bytes()).hexdigest()
+        key = _content(checkpoint)
         if key not in self.cache:
             self.cache[key] = {"tasks": self._map(checkpoint), **self._effort(checkpoint)}
+            dsf.write_json_atomic(self.cache_file, self.cache)
         return self.cache[key]
 
     def _map(self, checkpoint: Path) -> dict:
@@ -176,6 +182,24 @@ class HeldOut:
             shutil.rmtree(scratch, ignore_errors=True)
         return {"heldout_actions_per_image": round(sum(annotator.actions.values()) / len(ids), 3),
                 "heldout_actions": dict(annotator.actions)}
+
+
+def _content(checkpoint: Path) -> str:
+    return hashlib.sha1(checkpoint_paths(checkpoint)[0].read_bytes()).hexdigest()
+
+
+def _start_afresh_unless_same(out: Path, stamp: dict) -> None:
+    """OUT keeps its start workspace and held-out scores only for the same data, split,
+    tasks and start model; otherwise it is emptied first."""
+    stamp_file = out / "stamp.json"
+    if out.is_dir() and any(out.iterdir()):
+        if stamp_file.is_file() and dsf.read_json(stamp_file) == stamp:
+            return
+        if not stamp_file.is_file():
+            raise TeelabError(f"--out {out}: not empty and not a bench loop folder; give another")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dsf.write_json_atomic(stamp_file, stamp)
 
 
 def _names(folder: Path) -> list[str]:
@@ -239,32 +263,39 @@ def run_loop(settings: LoopSettings, log=print) -> dict:
     if not tasks:
         raise TeelabError(f"{data} labels none of the start model's tasks ({', '.join(model_tasks)})")
     pool, held = hold_out(_names(data), settings.held_out)
-    out.mkdir(parents=True, exist_ok=True)
+    _start_afresh_unless_same(out, {"data": str(data.resolve()), "pool": pool, "held_out": held,
+                                    "tasks": tasks, "start_model": _content(settings.start_model)})
     heldout = HeldOut(write_subset(data, held, out / "heldout", split="val"), out, tasks,
                       settings.device)
     start = out / "start-ws"
     if not start.exists():
         log(f"start workspace: {len(pool)} images, held out {len(held)}")
-        with Workspace.create(start) as ws:
+        building = out / "start-ws.partial"
+        shutil.rmtree(building, ignore_errors=True)
+        with Workspace.create(building) as ws:
             import_source(ws, images_only(data, pool, out / "pool-images"), "images")
             install_model(ws, settings.start_model, START_VERSION)
             preannotate(ws, START_VERSION, device=settings.device)
+        building.rename(start)
     start_score = heldout.score(settings.start_model)
     result = {"data": str(data), "start_model": str(settings.start_model), "tasks": tasks,
               "pool": len(pool), "held_out": len(held), "per_round": settings.per_round,
               "epochs": settings.epochs, "orders": {}}
     for order in settings.orders:
         log(f"order {order}")
-        result["orders"][order] = run_order(order, start, out / f"order-{order}", settings,
-                                            tasks, heldout, start_score, log)
+        result["orders"][order] = rows = []
+        run_order(order, start, out / f"order-{order}", settings, tasks, heldout, start_score,
+                  log, rows, lambda: dsf.write_json_atomic(out / "loop.json", result))
     return result
 
 
 def run_order(order: str, start: Path, folder: Path, settings: LoopSettings, tasks: list[str],
-              heldout: HeldOut, start_score: dict, log) -> list[dict]:
+              heldout: HeldOut, start_score: dict, log, rows: list[dict], saved) -> None:
+    """Appends a row per round to ``rows``, calling ``saved()`` after each."""
     shutil.rmtree(folder, ignore_errors=True)
     shutil.copytree(start, folder)
-    rows = [_row(0, 0, start_score, None, 0, False)]
+    rows.append(_row(0, 0, start_score, None, 0, False))
+    saved()
     reviewed = 0
     with Workspace.open(folder) as ws:
         truths = read_truth(settings.data, ws)
@@ -283,6 +314,6 @@ def run_order(order: str, start: Path, folder: Path, settings: LoopSettings, tas
                              version=job["version"], active=active.name, reason=job["reason"],
                              review_s=round(reviewed_s, 1),
                              round_s=round(time.monotonic() - began, 1)))
+            saved()
             log(f"  round {number}: {reviewed} reviewed, {rows[-1]['actions_per_image']} "
                 f"actions/image; {job['reason']}")
-    return rows

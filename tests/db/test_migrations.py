@@ -27,8 +27,10 @@ def test_migrations_build_exactly_the_models(tmp_path, db_url):  # noqa: F811
         differences = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     assert differences == []
     names = {ix["name"] for ix in inspect(engine).get_indexes("images")}
-    assert {"ix_images_label_queue", "ix_images_error_queue",
-            "ix_images_occluded_queue"} <= names
+    assert {"ix_images_label_queue", "ix_images_error_queue", "ix_images_occluded_queue",
+            "ix_images_uncertain_queue", "ix_images_diverse_queue",
+            "ix_images_mix_queue"} <= names
+    assert "image_embeddings" in inspect(engine).get_table_names()
     engine.dispose()
 
 

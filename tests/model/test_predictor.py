@@ -130,3 +130,29 @@ def test_match_instances_is_one_to_one_by_iou():
              _instance([50, 50, 60, 60])]
     assert match_instances(layer, state) == [1, None, 0, None]
     assert match_instances([], state) == [] and match_instances(layer, []) == [None] * 4
+
+
+def test_review_predictions_add_margins_mask_quality_low_guesses_and_pooled_features():
+    model = KnownOutputModel([10.0, 20.0, 30.0, 40.0])
+    predictor = Predictor(model, imgsz=IMGSZ)
+    image = np.zeros((64, 64, 3), dtype=np.uint8)
+    (plain,) = predictor.predict(image)
+    (review,) = predictor.predict_for_review([image])
+    for task in ("garment", "side"):
+        assert [(i.class_id, i.score, i.box) for i in review.instances[task]] == \
+            [(i.class_id, i.score, i.box) for i in plain[task]]
+    (garment,) = review.instances["garment"]
+    assert garment.margin == pytest.approx(0.9 - 0.01)  # best class less the second best
+    assert garment.mask_quality > 0.99  # logits of 10: every pixel clearly in
+    assert plain["garment"][0].mask_quality == 1.0  # a plain predict skips the quality pass
+    # The 0.1 box is under conf (0.25) but over LOW_CONF: counted, not proposed.
+    assert review.low_confidence == {"garment": 1, "side": 1}
+    assert review.pooled is None  # this stand-in has no backbone
+
+    from model.build import build_model
+
+    torch.manual_seed(0)
+    real = build_model([TaskSpec("garment", "segment", ("flat", "strip"))], scale="n").eval()
+    (pooled,) = Predictor(real, imgsz=IMGSZ).predict_for_review([image])
+    assert pooled.pooled.shape == (sum(real.backbone.out_channels),)
+    assert np.isfinite(pooled.pooled).all()

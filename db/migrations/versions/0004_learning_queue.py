@@ -5,7 +5,7 @@ image is pre-annotated; rows migrated here keep doubt 0 and the last rank until 
 
 Revision ID: 0004
 Revises: 0003
-Create Date: 2027-01-05
+Create Date: 2026-12-21
 """
 
 import sqlalchemy as sa
