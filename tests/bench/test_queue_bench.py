@@ -8,7 +8,9 @@ conditional UPDATE that takes the lock and its commit. Printed: p50/p95/max per 
 The store is generated with bulk inserts. Its per-image summary columns are drawn from
 plausible distributions instead of computed from the shapes (computing 100 000 summaries
 would take minutes and time nothing the queue does): 30 % reviewed, 20 % with occluded
-garments, 5 % with errors, uncertainty uniform, 50 images held by other annotators.
+garments, 5 % with errors, uncertainty and doubt uniform, diverse and mix ranks a random
+permutation, 50 images held by other annotators. Every mode of ``labeller.queue.MODES`` is
+timed, the learning orders (``uncertain``, ``diverse``, ``mix``) included.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ def _fill(ws: Workspace, seed: int = 0) -> None:
     classes = [ws.catalog.class_id("state", c) for c in ("flat", "strip", "stack")]
     ring = [[10.0, 10.0, 90.0, 10.0, 90.0, 70.0, 10.0, 70.0]]
     shape_id = label_id = 0
+    ranks, mix_ranks = list(range(IMAGES)), list(range(IMAGES))  # as a ranking pass leaves them
+    rng.shuffle(ranks)
+    rng.shuffle(mix_ranks)
     for start in range(0, IMAGES, CHUNK):
         images, shapes, labels = [], [], []
         for image_id in range(start + 1, min(start + CHUNK, IMAGES) + 1):
@@ -60,7 +65,8 @@ def _fill(ws: Workspace, seed: int = 0) -> None:
                 "n_occluded": rng.randint(1, 4) if rng.random() < 0.2 else 0,
                 "uncertainty": rng.random(), "n_disagreements": 0,
                 "n_findings": rng.randint(1, 3) if rng.random() < 0.05 else 0,
-                "summary_version": 1})
+                "summary_version": 1, "doubt": rng.random(),
+                "diverse_rank": ranks[image_id - 1], "mix_rank": mix_ranks[image_id - 1]})
             images[-1]["error_count"] = images[-1]["n_findings"]
             for _ in range(SHAPES_PER_IMAGE):
                 shape_id += 1
