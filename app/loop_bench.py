@@ -25,6 +25,7 @@ rounds behind and a second run with the same OUT scores no model twice.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import io
 import json
@@ -253,6 +254,17 @@ def _row(number: int, reviewed: int, score: dict, actions: Counter | None, serve
 
 def run_loop(settings: LoopSettings, log=print) -> dict:
     """Runs every order of ``settings`` and returns ``bench loop --json``'s document."""
+    out = Path(settings.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_name(f".{out.name}.lock"), "w") as lock:
+        try:  # two runs on one OUT would replace each other's workspaces mid-round
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise TeelabError(f"--out {out}: another bench loop is using it") from None
+        return _run_loop(settings, log)
+
+
+def _run_loop(settings: LoopSettings, log) -> dict:
     from model.threads import apply_thread_policy
 
     apply_thread_policy(settings.threads)
