@@ -36,6 +36,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import TeelabError
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
 from labeller.queue import next_image
@@ -43,9 +44,8 @@ from labeller.records import image_ids, load_image
 from labeller.simulated_annotator import SimulatedAnnotator, read_truth
 from labeller.versions import active_model_version, register_model_version
 from labeller.workspace import Workspace
-from model import dataset_folder as dsf
 from model.checkpoint import checkpoint_paths, read_meta
-from model.errors import TeelabError
+from model.data import dataset_folder as dsf
 
 START_VERSION = "start"
 USER = "simulated"

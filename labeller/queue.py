@@ -26,11 +26,11 @@ from collections.abc import Collection, Mapping
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
+from common.clock import utcnow
+from common.errors import TeelabError
 from db.models import Image
 from labeller.locks import LOCK_TTL_S, try_lock
-from labeller.shapes import utcnow
 from labeller.workspace import Workspace
-from model.errors import TeelabError
 
 MODES = ("label", "uncertain", "diverse", "mix", "review-errors", "occluded-piles", "random")
 # What each order serves first, in a line (the queue panel shows it).

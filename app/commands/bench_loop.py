@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from app.argtypes import comma_list, positive_int
-from model.errors import TeelabError
+from common.errors import TeelabError
 
 DEFAULT_OUT = Path("runs") / "bench-loop"
 
@@ -49,7 +49,7 @@ def _checked(args: argparse.Namespace):
     from app.loop_bench import LoopSettings
     from labeller.queue import MODES
     from model.checkpoint import checkpoint_paths
-    from model.dataset_folder import check_dataset_folder
+    from model.data.dataset_folder import check_dataset_folder
     from static import STATIC_DIR
 
     unknown = [o for o in args.order if o not in MODES]
@@ -119,7 +119,7 @@ def print_table(result: dict) -> None:
 def draw_loop_plot(result: dict, out: Path) -> None:
     """One PNG: per task mask mAP50, then actions per image (held out, and the round's
     images), each against reviewed images, one line per order."""
-    from model.curves import draw_panels
+    from model.train.curves import draw_panels
 
     orders = result["orders"]
     panels = []

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from app.argtypes import port
 from app.commands.workspace_args import add_workspace_arguments
+from common.errors import TeelabError
 from labeller.queue import MODES
-from model.errors import TeelabError
 
 
 def add_token_arguments(p: argparse.ArgumentParser) -> None:

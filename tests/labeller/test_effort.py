@@ -12,7 +12,7 @@ from labeller.importer import import_source
 from labeller.records import load_image
 from labeller.simulated_annotator import SimulatedAnnotator, read_truth
 from labeller.synthetic import generate_dataset
-from model import dataset_folder as dsf
+from model.data import dataset_folder as dsf
 from tests.conftest import run_teelab
 from tests.store_support import db_url, workspace  # noqa: F401
 
