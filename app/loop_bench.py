@@ -37,12 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.errors import TeelabError
+from common.files import read_json, write_json_atomic
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
 from labeller.queue import next_image
 from labeller.records import image_ids, load_image
 from labeller.simulated_annotator import SimulatedAnnotator, read_truth
-from labeller.versions import active_model_version, register_model_version
+from labeller.versions import active_model_version, get_model_version, register_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths, read_meta
 from model.data import dataset_folder as dsf
@@ -86,12 +87,12 @@ def write_subset(src: Path, names: list[str], out: Path, split: str | None = Non
     wanted = set(names)
     (out / dsf.IMAGES_DIR).mkdir(parents=True, exist_ok=True)
     for task in dsf.find_tasks(src):
-        doc = dsf.read_json(dsf.task_file(src, task))
+        doc = read_json(dsf.task_file(src, task))
         doc["images"] = [{**i, **({"split": split} if split else {})}
                          for i in doc["images"] if i["file_name"] in wanted]
         ids = {i["id"] for i in doc["images"]}
         doc["annotations"] = [a for a in doc["annotations"] if a["image_id"] in ids]
-        dsf.write_json_atomic(dsf.task_file(out, task), doc)
+        write_json_atomic(dsf.task_file(out, task), doc)
     for name in names:
         _link(dsf.safe_image_path(src, name), out / dsf.IMAGES_DIR / name)
     return out
@@ -128,7 +129,7 @@ def labelled_tasks(data: Path) -> list[str]:
     """The tasks DIR labels on at least one image with at least one annotation."""
     tasks = []
     for task in dsf.check_dataset_folder(data):
-        doc = dsf.read_json(dsf.task_file(data, task))
+        doc = read_json(dsf.task_file(data, task))
         if doc["annotations"] and any(dsf.is_labelled(i) for i in doc["images"]):
             tasks.append(task)
     return tasks
@@ -143,7 +144,7 @@ class HeldOut:
         self.folder, self.root, self.tasks, self.device = folder, root, tasks, device
         self.template = root / "heldout-ws"
         self.cache_file = root / "heldout-scores.json"
-        self.cache: dict[str, dict] = (dsf.read_json(self.cache_file)
+        self.cache: dict[str, dict] = (read_json(self.cache_file)
                                        if self.cache_file.is_file() else {})
         if not self.template.exists():
             with Workspace.create(self.template) as ws:
@@ -154,7 +155,7 @@ class HeldOut:
         key = _content(checkpoint)
         if key not in self.cache:
             self.cache[key] = {"tasks": self._map(checkpoint), **self._effort(checkpoint)}
-            dsf.write_json_atomic(self.cache_file, self.cache)
+            write_json_atomic(self.cache_file, self.cache)
         return self.cache[key]
 
     def _map(self, checkpoint: Path) -> dict:
@@ -194,18 +195,18 @@ def _start_afresh_unless_same(out: Path, stamp: dict) -> None:
     tasks and start model; otherwise it is emptied first."""
     stamp_file = out / "stamp.json"
     if out.is_dir() and any(out.iterdir()):
-        if stamp_file.is_file() and dsf.read_json(stamp_file) == stamp:
+        if stamp_file.is_file() and read_json(stamp_file) == stamp:
             return
         if not stamp_file.is_file():
             raise TeelabError(f"--out {out}: not empty and not a bench loop folder; give another")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    dsf.write_json_atomic(stamp_file, stamp)
+    write_json_atomic(stamp_file, stamp)
 
 
 def _names(folder: Path) -> list[str]:
     tasks = dsf.check_dataset_folder(folder)
-    return sorted(i["file_name"] for i in dsf.read_json(dsf.task_file(folder, tasks[0]))["images"])
+    return sorted(i["file_name"] for i in read_json(dsf.task_file(folder, tasks[0]))["images"])
 
 
 def retrain(ws_path: Path, settings: LoopSettings, tasks: list[str]) -> dict:
@@ -297,7 +298,7 @@ def _run_loop(settings: LoopSettings, log) -> dict:
         log(f"order {order}")
         result["orders"][order] = rows = []
         run_order(order, start, out / f"order-{order}", settings, tasks, heldout, start_score,
-                  log, rows, lambda: dsf.write_json_atomic(out / "loop.json", result))
+                  log, rows, lambda: write_json_atomic(out / "loop.json", result))
     return result
 
 
@@ -322,8 +323,14 @@ def run_order(order: str, start: Path, folder: Path, settings: LoopSettings, tas
             job = retrain(folder, settings, tasks)
             active = active_model_version(ws)
             score = heldout.score(active.checkpoint_path(ws))
+            # The candidate on the held-out split too, so a refusal shows whether the gate
+            # kept a better model out (its validation split is the reviewed images' fifth).
+            candidate = heldout.score(get_model_version(ws, job["version"]).checkpoint_path(ws))
             rows.append(_row(number, reviewed, score, actions, served, bool(job["promoted"]),
                              version=job["version"], active=active.name, reason=job["reason"],
+                             gate_val_images=job["training_set"]["splits"].get("val", 0),
+                             candidate={"tasks": candidate["tasks"], "heldout_actions_per_image":
+                                        candidate["heldout_actions_per_image"]},
                              review_s=round(reviewed_s, 1),
                              round_s=round(time.monotonic() - began, 1)))
             saved()

@@ -95,7 +95,8 @@ def table_lines(result: dict) -> list[str]:
     """The table ``bench loop`` prints (markdown, so the README can hold it as it is)."""
     tasks = result["tasks"]
     head = ["order", "round", "reviewed", *(f"{t} mAP50 / 50-95" for t in tasks),
-            "actions/image (round's images)", "actions/image (held out)", "promoted"]
+            "actions/image (round's images)", "actions/image (held out)", "promoted",
+            "gate val images", "candidate mAP50 " + " / ".join(tasks)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for order, rows in result["orders"].items():
         for row in rows:
@@ -105,9 +106,15 @@ def table_lines(result: dict) -> list[str]:
             cells = [order, str(row["round"]), str(row["reviewed"]), *scores,
                      "-" if per_image is None else f"{per_image:.2f}",
                      f"{row['heldout_actions_per_image']:.2f}",
-                     "-" if row["round"] == 0 else ("yes" if row["promoted"] else "no")]
+                     "-" if row["round"] == 0 else ("yes" if row["promoted"] else "no"),
+                     str(row.get("gate_val_images", "-")), _candidate(row, tasks)]
             lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def _candidate(row: dict, tasks: list[str]) -> str:
+    scores = (row.get("candidate") or {}).get("tasks") or {}
+    return " / ".join(f"{scores[t]['map50']:.3f}" for t in tasks if t in scores) or "-"
 
 
 def print_table(result: dict) -> None:

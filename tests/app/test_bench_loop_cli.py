@@ -9,6 +9,7 @@ import json
 import cv2
 import pytest
 
+from app.commands.bench_loop import table_lines
 from labeller.records import image_ids, load_image
 from labeller.workspace import Workspace
 from static import STATIC_DIR
@@ -54,11 +55,9 @@ def test_bench_loop_runs_orders_from_one_start_and_scores_a_held_out_split(tmp_p
     plot = cv2.imread(str(tmp_path / "loop.png"))
     assert plot is not None and plot.shape[1] == 4 * 460  # state, layer, two actions panels
 
-    table = run_teelab("bench", "loop", "--data", "piles", "--rounds", "1", "--per-round", "3",
-                       "--order", "label", "--held-out", "2", "--epochs", "1", "--threads", "1",
-                       "--out", "loop", cwd=tmp_path, env=THREADS)
-    assert table.returncode == 0, table.stderr[-3000:]
-    assert "| label | 1 | 3 |" in table.stdout and "state mAP50 / 50-95" in table.stdout
+    assert json.loads((tmp_path / "loop/loop.json").read_text()) == doc  # kept after each round
+    table = "\n".join(table_lines(doc))  # what the command prints without --json
+    assert "| label | 1 | 3 |" in table and "state mAP50 / 50-95" in table
 
 
 def test_bench_loop_refuses_bad_input_in_one_line(tmp_path):
