@@ -55,7 +55,8 @@ def test_bench_loop_runs_orders_from_one_start_and_scores_a_held_out_split(tmp_p
     plot = cv2.imread(str(tmp_path / "loop.png"))
     assert plot is not None and plot.shape[1] == 4 * 460  # state, layer, two actions panels
 
-    assert json.loads((tmp_path / "loop/loop.json").read_text()) == doc  # kept after each round
+    kept = json.loads((tmp_path / "loop/loop.json").read_text())  # written after each round
+    assert kept == {k: v for k, v in doc.items() if k != "plot"} and doc["plot"] == "loop.png"
     table = "\n".join(table_lines(doc))  # what the command prints without --json
     assert "| label | 1 | 3 |" in table and "state mAP50 / 50-95" in table
 
