@@ -5,6 +5,13 @@ candidate is promoted when no task's mask mAP50-95 falls by more than ``threshol
 fraction: 0.005 is half a point) and at least one task's rises. Tasks without masks
 (detect, pose) are compared by box mAP50-95. A task the active model lacks counts as
 rising from 0.
+
+A drop blocks only where the validation split holds at least ``MIN_INSTANCES`` of that
+task's instances (three or four piles). A young workspace's split is a fifth of a few
+reviewed images, sometimes one: on its five garments mAP50-95 swings by ten points between
+near-identical models, and the gate kept out a candidate that scored better on forty
+held-out piles (``teelab bench loop``, README). Such a drop is named in the reason instead,
+as too few to judge; a rise still counts.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 DEFAULT_THRESHOLD = 0.005
+MIN_INSTANCES = 15
 
 
 @dataclass(frozen=True)
@@ -76,7 +84,10 @@ def decide(candidate: dict, active: dict, tasks: Sequence[str],
     if all(n == 0 for n in images if n is not None) and any(n is not None for n in images):
         return GateDecision(False, "kept as candidate: the validation split has no labelled "
                             "images yet", threshold, comparisons)
-    drops = [c for c in comparisons if c.delta < -threshold]
+    judged = {c.task: _instances(candidate, c.task) for c in comparisons}
+    drops = [c for c in comparisons if c.delta < -threshold
+             and (judged[c.task] is None or judged[c.task] >= MIN_INSTANCES)]
+    unjudged = [c for c in comparisons if c.delta < -threshold and c not in drops]
     if drops:
         worst = min(drops, key=lambda c: c.delta)
         kind = "mask" if worst.metric == "segm" else "box"
@@ -90,4 +101,13 @@ def decide(candidate: dict, active: dict, tasks: Sequence[str],
                             "split", threshold, comparisons)
     summary = ", ".join(f"{c.task} {'+' if c.delta >= 0 else ''}{_points(c.delta)}"
                         for c in comparisons)
-    return GateDecision(True, f"promoted: mAP50-95 points {summary}", threshold, comparisons)
+    notes = "".join(f"; {c.task}'s fall is on {judged[c.task]} validation instances, too few "
+                    f"to judge (fewer than {MIN_INSTANCES})" for c in unjudged)
+    return GateDecision(True, f"promoted: mAP50-95 points {summary}{notes}", threshold,
+                        comparisons)
+
+
+def _instances(metrics: dict, task: str) -> int | None:
+    """How many of ``task``'s instances the validation split held (None where unknown)."""
+    count = ((metrics.get("tasks") or {}).get(task) or {}).get("instances")
+    return int(count) if isinstance(count, int) else None

@@ -2,7 +2,7 @@
 
 import pytest
 
-from labeller.promotion import DEFAULT_THRESHOLD, decide, task_score
+from labeller.promotion import DEFAULT_THRESHOLD, MIN_INSTANCES, decide, task_score
 
 
 def metrics(images=10, **maps):
@@ -58,3 +58,22 @@ def test_without_validation_images_nothing_is_promoted():
     assert not decide(empty, metrics(images=0, state=0.0), ["state"]).promote
     assert "no labelled images" in decide(empty, empty, ["state"]).reason
     assert "no task could be scored" in decide({}, metrics(state=0.1), ["state"]).reason
+
+
+def test_a_drop_on_too_few_validation_instances_does_not_block():
+    def counted(n, **maps):
+        doc = metrics(**maps)
+        for entry in doc["tasks"].values():
+            entry["instances"] = n
+        return doc
+    # One validation image of a young workspace: 5 garments, state falls 11 points.
+    few = decide(counted(5, state=0.23, layer=0.49), counted(5, state=0.34, layer=0.45),
+                 ["state", "layer"])
+    assert few.promote
+    assert "state's fall is on 5 validation instances, too few to judge (fewer than 15)" \
+        in few.reason
+    enough = decide(counted(MIN_INSTANCES, state=0.23, layer=0.49),
+                    counted(MIN_INSTANCES, state=0.34, layer=0.45), ["state", "layer"])
+    assert not enough.promote and "state mask mAP50-95 fell 11.00 points" in enough.reason
+    nothing_up = decide(counted(5, state=0.23), counted(5, state=0.34), ["state"])
+    assert not nothing_up.promote  # a rise is still needed
