@@ -7,6 +7,11 @@ One code path stores proposals, whether they come from the model's ``Predictor``
 - Another version: the old proposals nobody touched go, and the new ones come in. Shapes
   a person accepted, edited, added or rejected are never touched, and a new proposal that
   repeats one of them (mask IoU >= ``DUPLICATE_IOU``) is dropped.
+- One shape, one proposal: a proposal that repeats a better-scoring one of the same task
+  (mask IoU >= ``DUPLICATE_IOU``) is dropped too. Box NMS (IoU 0.7) keeps both where one
+  covers part of a pile garment and another all of it, and a person would reject the
+  second: on 12 real-texture piles a third of a fine-tuned model's proposals were such
+  repeats (``teelab bench loop``, README).
 - ``layer`` (a task that labels another task's shapes): each prediction is matched to the
   new ``state`` proposal with the highest mask IoU, and stored as a label on it together
   with the layer head's own polygon. A shape keeps the best-scoring match only.
@@ -214,10 +219,15 @@ def _replace(ws: Workspace, session, image: Image, version_id: int,
                                         regions, version_id, report)
             continue
         same_task = [regions[s.id] for s in kept if s.task_id == task_id]
-        for item in items:
+        stored: list[Region] = []
+        for item in items:  # best score first
             if any(_iou((item.rings, item.mask), r) >= DUPLICATE_IOU for r in same_task):
                 report.dropped[f"{spec.name}: repeats a reviewed shape"] += 1
                 continue
+            if any(_iou((item.rings, item.mask), r) >= DUPLICATE_IOU for r in stored):
+                report.dropped[f"{spec.name}: repeats a better proposal"] += 1
+                continue
+            stored.append((item.rings, item.mask))
             parent_id = _parent(ws, spec, item, kept, new_by_task, regions)
             shape = new_shape(image, task_id, item.rings, source="model", status="proposed",
                               parent_id=parent_id, model_version_id=version_id, score=item.score)
