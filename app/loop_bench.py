@@ -183,6 +183,7 @@ class HeldOut:
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
         return {"heldout_actions_per_image": round(sum(annotator.actions.values()) / len(ids), 3),
+                "heldout_drawn_per_image": round(drawn(annotator.actions) / len(ids), 3),
                 "heldout_actions": dict(annotator.actions)}
 
 
@@ -244,12 +245,21 @@ def review_round(ws: Workspace, order: str, count: int, truths: dict) -> tuple[i
     return served, annotator.actions
 
 
+def drawn(actions: Counter | dict) -> int:
+    """Polygons the annotator drew (``draw`` and ``redraw``): every true shape costs one
+    action whether it is accepted, redrawn or drawn, so the action count alone cannot show
+    masks getting better; the polygons a person had to draw can."""
+    return actions.get("draw", 0) + actions.get("redraw", 0)
+
+
 def _row(number: int, reviewed: int, score: dict, actions: Counter | None, served: int,
          promoted: bool, **extra) -> dict:
     return {"round": number, "reviewed": reviewed, "tasks": score["tasks"],
             "actions_per_image": round(sum(actions.values()) / served, 3) if served else None,
+            "drawn_per_image": round(drawn(actions) / served, 3) if served else None,
             "actions": dict(actions or {}), "promoted": promoted,
             "heldout_actions_per_image": score["heldout_actions_per_image"],
+            "heldout_drawn_per_image": score["heldout_drawn_per_image"],
             "heldout_actions": score["heldout_actions"], **extra}
 
 
@@ -329,8 +339,8 @@ def run_order(order: str, start: Path, folder: Path, settings: LoopSettings, tas
             rows.append(_row(number, reviewed, score, actions, served, bool(job["promoted"]),
                              version=job["version"], active=active.name, reason=job["reason"],
                              gate_val_images=job["training_set"]["splits"].get("val", 0),
-                             candidate={"tasks": candidate["tasks"], "heldout_actions_per_image":
-                                        candidate["heldout_actions_per_image"]},
+                             candidate={k: candidate[k] for k in ("tasks", "heldout_actions_per_image",
+                                                                  "heldout_drawn_per_image")},
                              review_s=round(reviewed_s, 1),
                              round_s=round(time.monotonic() - began, 1)))
             saved()

@@ -95,7 +95,8 @@ def table_lines(result: dict) -> list[str]:
     """The table ``bench loop`` prints (markdown, so the README can hold it as it is)."""
     tasks = result["tasks"]
     head = ["order", "round", "reviewed", *(f"{t} mAP50 / 50-95" for t in tasks),
-            "actions/image (round's images)", "actions/image (held out)", "promoted",
+            "actions/image (round's images)", "actions/image (held out)",
+            "polygons drawn/image (held out)", "promoted",
             "gate val images", "candidate mAP50 " + " / ".join(tasks)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for order, rows in result["orders"].items():
@@ -106,6 +107,7 @@ def table_lines(result: dict) -> list[str]:
             cells = [order, str(row["round"]), str(row["reviewed"]), *scores,
                      "-" if per_image is None else f"{per_image:.2f}",
                      f"{row['heldout_actions_per_image']:.2f}",
+                     f"{row['heldout_drawn_per_image']:.2f}",
                      "-" if row["round"] == 0 else ("yes" if row["promoted"] else "no"),
                      str(row.get("gate_val_images", "-")), _candidate(row, tasks)]
             lines.append("| " + " | ".join(cells) + " |")
@@ -125,7 +127,8 @@ def print_table(result: dict) -> None:
 
 def draw_loop_plot(result: dict, out: Path) -> None:
     """One PNG: per task mask mAP50, then actions per image (held out, and the round's
-    images), each against reviewed images, one line per order."""
+    images) and polygons drawn per image (held out), each against reviewed images, one
+    line per order."""
     from model.train.curves import draw_panels
 
     orders = result["orders"]
@@ -137,8 +140,11 @@ def draw_loop_plot(result: dict, out: Path) -> None:
     held = {o: [(r["reviewed"], r["heldout_actions_per_image"]) for r in rows]
             for o, rows in orders.items()}
     panels.append(("actions per image (held out)", held, None))
+    drawn = {o: [(r["reviewed"], r["heldout_drawn_per_image"]) for r in rows]
+             for o, rows in orders.items()}
+    panels.append(("polygons drawn per image (held out)", drawn, None))
     served = {o: [(r["reviewed"], r["actions_per_image"]) for r in rows
                   if r["actions_per_image"] is not None] for o, rows in orders.items()}
     panels.append(("actions per image (round's images)", served, None))
     out.parent.mkdir(parents=True, exist_ok=True)
-    draw_panels(panels, out, x_unit="reviewed")
+    draw_panels(panels, out, x_unit="reviewed", size=(400, 320))

@@ -44,6 +44,8 @@ def test_bench_loop_runs_orders_from_one_start_and_scores_a_held_out_split(tmp_p
         assert first["actions_per_image"] == round(sum(first["actions"].values()) / 3, 3)
         assert first["actions"]["done"] == 3 and isinstance(first["promoted"], bool)
         assert start["heldout_actions"]["done"] == 2
+        assert first["drawn_per_image"] == round(
+            (first["actions"].get("draw", 0) + first["actions"].get("redraw", 0)) / 3, 3)
     held = set(json.loads((tmp_path / "loop/stamp.json").read_text())["held_out"])
     for order in ("label", "uncertain"):
         with Workspace.open(tmp_path / f"loop/order-{order}") as ws:
@@ -53,7 +55,7 @@ def test_bench_loop_runs_orders_from_one_start_and_scores_a_held_out_split(tmp_p
         assert len(names) == 6 and not names & held  # held-out images are never in the store
         assert [r["status"] for r in json.loads(runs.stdout)["runs"]] == ["finished"]
     plot = cv2.imread(str(tmp_path / "loop.png"))
-    assert plot is not None and plot.shape[1] == 4 * 460  # state, layer, two actions panels
+    assert plot is not None and plot.shape[1] == 5 * 400  # state, layer, 2 actions, drawn
 
     kept = json.loads((tmp_path / "loop/loop.json").read_text())  # written after each round
     assert kept == {k: v for k, v in doc.items() if k != "plot"} and doc["plot"] == "loop.png"
