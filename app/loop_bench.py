@@ -45,7 +45,7 @@ from labeller.records import image_ids, load_image
 from labeller.simulated_annotator import SimulatedAnnotator, read_truth
 from labeller.versions import active_model_version, get_model_version, register_model_version
 from labeller.workspace import Workspace
-from model.checkpoint import checkpoint_paths, read_meta
+from model.checkpoint import checkpoint_paths, copy_checkpoint, read_meta
 from model.data import dataset_folder as dsf
 
 START_VERSION = "start"
@@ -118,9 +118,8 @@ def _link(source: Path, target: Path) -> None:
 
 def install_model(ws: Workspace, checkpoint: Path, name: str) -> None:
     """Copies a checkpoint into the workspace and makes it the active version."""
-    from app.retrain_job import publish_checkpoint
-
-    target = publish_checkpoint(Path(checkpoint), ws.models_dir / name, {"version": name})
+    target = ws.models_dir / name
+    copy_checkpoint(Path(checkpoint), target, {"version": name})
     register_model_version(ws, name, checkpoint=target, status="active",
                            metrics=read_meta(target).get("metrics", {}))
 
@@ -159,7 +158,7 @@ class HeldOut:
         return self.cache[key]
 
     def _map(self, checkpoint: Path) -> dict:
-        from app.retrain_job import evaluate_checkpoint
+        from labeller.retrain.publish import evaluate_checkpoint
 
         imgsz = int(read_meta(checkpoint).get("imgsz") or 640)
         metrics = evaluate_checkpoint(checkpoint, self.folder, self.tasks, imgsz, self.device)

@@ -9,9 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# Share of the garment's extent along its axis that axis-top steps in from the wide end:
-# about where the collar sits on a flat shirt.
-AXIS_TOP_STEP = 0.12
+from labeller.grasp_profile import AXIS_TOP_STEP
+
 # Share of the extent at each end whose width says which end has the shoulders.
 AXIS_END_BAND = 0.2
 # The collar's centre lies this share of the way from the bottom half's centre to the top
@@ -112,9 +111,10 @@ def opposite(region: np.ndarray, centre: np.ndarray, point: np.ndarray) -> np.nd
     return points[int(np.argmax((points - centre) @ direction))]
 
 
-def axis_top(region: np.ndarray) -> np.ndarray | None:
-    """Where a collar would be from the outline alone: on the major axis, a step in from
-    the end that is wider across (shoulders and sleeves are wider than the hem)."""
+def axis_top(region: np.ndarray, step: float = AXIS_TOP_STEP) -> np.ndarray | None:
+    """Where a collar would be from the outline alone: on the major axis, ``step`` of the
+    length in from the end that is wider across (shoulders and sleeves are wider than the
+    hem)."""
     points = pixels(region)
     if len(points) < 3:
         return None
@@ -127,7 +127,7 @@ def axis_top(region: np.ndarray) -> np.ndarray | None:
         return float(across[sel].max() - across[sel].min()) if sel.any() else 0.0
 
     top_is_high = width(along >= high - band) >= width(along <= low + band)
-    end = high - AXIS_TOP_STEP * (high - low) if top_is_high else low + AXIS_TOP_STEP * (high - low)
+    end = high - step * (high - low) if top_is_high else low + step * (high - low)
     return centre + end * major
 
 

@@ -1,5 +1,5 @@
-"""Plain read-only views of one image's shapes and labels, for the UI, the consistency
-checks and the summary. Nothing here talks SQL beyond loading them."""
+"""Plain read-only views of one image's shapes, labels and stored findings, for the UI, the
+consistency checks and the summary. Nothing here talks SQL beyond loading them."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from common.errors import TeelabError
+from common.status import Review, Source
 from db.models import Image, ModelVersion, Shape
-from labeller.workspace import Catalog, Workspace
-
-HUMAN_STATUSES = ("accepted", "edited")
+from labeller.catalog import Catalog
+from labeller.finding import Finding
+from labeller.workspace import Workspace
 
 
 @dataclass(frozen=True)
@@ -45,15 +46,19 @@ class ShapeRecord:
     area: float
     bbox: tuple[float, float, float, float]
     labels: dict[str, LabelRecord] = field(default_factory=dict)
+    # A keypoints task's points (COCO's flat [x, y, v, ...]); None for polygon shapes.
+    keypoints: list | None = None
+    model_keypoints: list | None = None
+    amodal_polygon: list | None = None  # the full outline, where known (polygon: visible)
 
     @property
     def rejected(self) -> bool:
-        return self.status == "rejected"
+        return self.status == Review.REJECTED
 
     def label(self, task: str) -> LabelRecord | None:
         """The task's label unless a person rejected it."""
         label = self.labels.get(task)
-        return None if label is None or label.status == "rejected" else label
+        return None if label is None or label.status == Review.REJECTED else label
 
     def class_of(self, task: str) -> str | None:
         label = self.label(task)
@@ -61,8 +66,8 @@ class ShapeRecord:
 
     @property
     def touched_by_person(self) -> bool:
-        return (self.source != "model" or self.status in HUMAN_STATUSES
-                or any(label.status in HUMAN_STATUSES for label in self.labels.values()))
+        return (self.source != Source.MODEL or self.status in Review.BY_PERSON
+                or any(label.status in Review.BY_PERSON for label in self.labels.values()))
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,7 @@ class ImageRecord:
     labelled: dict[str, bool]
     shapes: list[ShapeRecord]
     error_count: int
+    findings: list[Finding]      # as the last write computed them (labeller.summary)
 
     def shape(self, shape_id: int) -> ShapeRecord:
         for shape in self.shapes:
@@ -114,7 +120,9 @@ def shape_records(shapes: list[Shape], catalog: Catalog,
             status=shape.status, score=shape.score,
             model_version=versions.get(shape.model_version_id),
             model_polygon=shape.model_polygon, area=shape.area,
-            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels))
+            bbox=(shape.bbox_x, shape.bbox_y, shape.bbox_w, shape.bbox_h), labels=labels,
+            keypoints=shape.keypoints, model_keypoints=shape.model_keypoints,
+            amodal_polygon=shape.amodal_polygon))
     return records
 
 
@@ -132,7 +140,8 @@ def image_record(session: Session, catalog: Catalog, image: Image) -> ImageRecor
         model_version=versions.get(image.model_version_id),
         labelled={catalog.task_names[s.task_id]: s.labelled for s in image.task_states},
         shapes=shape_records(load_shapes(session, image.id), catalog, versions),
-        error_count=image.error_count)
+        error_count=image.error_count,
+        findings=[Finding.from_json(stored) for stored in image.findings or []])
 
 
 def load_image(ws: Workspace, image_id: int) -> ImageRecord:

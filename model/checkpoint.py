@@ -1,14 +1,14 @@
 """Pickle-free checkpoints: ``NAME.safetensors`` (weights) beside ``NAME.json`` (what they are).
 
 The JSON holds ``tasks`` (TaskSpec JSON, each with its ``head`` variant), ``scale``,
-``head``, ``imgsz``, ``parts_convention``, ``data``, ``metrics``, ``parent`` and
-``created``; :func:`load_checkpoint` rebuilds the model from it and refuses weights whose
+``head``, ``shared_geometry`` (the groups of tasks that share one instance branch, e.g.
+``[["state", "layer"]]``; none when absent), ``imgsz``, ``parts_convention``, ``data``,
+``metrics``, ``parent`` and ``created``; :func:`load_checkpoint` rebuilds the model from it and refuses weights whose
 names or shapes do not fit, naming them.
 """
 
 from __future__ import annotations
 
-import os
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -18,10 +18,11 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from common.errors import TeelabError
-from common.files import read_json, write_json_atomic
+from common.files import atomic_path, copy_atomic, read_json, write_json_atomic
 from model.net.backbone import build_backbone
-from model.net.build import build_branch
+from model.net.build import build_branches
 from model.net.multitask import MultiTaskModel
+from model.net.shared_geometry import check_groups
 from model.net.tasks import TaskSpec
 
 FORMAT = "teelab-checkpoint/1"
@@ -52,18 +53,16 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
         if half and value.is_floating_point():
             value = value.half()
         tensors[name] = value.contiguous().clone()
-    tmp = weights_path.with_name(f".{weights_path.name}.tmp")
-    save_file(tensors, str(tmp), metadata={"format": FORMAT})
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, weights_path)
+    with atomic_path(weights_path) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": FORMAT})
     meta = dict(meta or {})
     document = {
         "format": FORMAT,
-        "tasks": [{**spec.to_json(), "head": model.tasks[name].head.variant}
+        "tasks": [{**spec.to_json(), "head": model.branch_of(name).head.variant}
                   for name, spec in model.specs.items()],
         "scale": model.scale,
         "head": model.head_variant,
+        "shared_geometry": model.shared_geometry,
         "imgsz": meta.pop("imgsz", 640),
         "parts_convention": meta.pop("parts_convention", "visual"),
         "data": meta.pop("data", {}),
@@ -77,9 +76,29 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
     return weights_path, json_path
 
 
+def copy_checkpoint(src: str | Path, dst: str | Path, meta: dict | None = None) -> tuple[Path, Path]:
+    """Copies the pair ``src`` to ``dst``: the weights, then the JSON (with ``meta`` merged
+    in), each atomically. A reader sees the old pair, no pair, or the whole new one."""
+    src_weights, src_json = checkpoint_paths(src)
+    dst_weights, dst_json = checkpoint_paths(dst)
+    dst_weights.parent.mkdir(parents=True, exist_ok=True)
+    copy_atomic(src_weights, dst_weights)
+    if meta:
+        write_json_atomic(dst_json, {**read_json(src_json), **meta})
+    else:
+        copy_atomic(src_json, dst_json)
+    return dst_weights, dst_json
+
+
 def read_meta(path: str | Path) -> dict:
     """The checkpoint's JSON, checked for the keys a model needs."""
     weights_path, json_path = checkpoint_paths(path)
+    return read_meta_file(json_path, weights_path)
+
+
+def read_meta_file(json_path: Path, weights_path: Path) -> dict:
+    """The JSON at ``json_path`` (beside ``weights_path``: safetensors or ONNX), checked
+    for the keys a model needs."""
     for needed in (json_path, weights_path):
         if not needed.is_file():
             raise TeelabError(f"checkpoint {needed} not found")
@@ -107,7 +126,8 @@ def _meta_problem(meta: dict) -> str | None:
     if type(imgsz) is not int or not 32 <= imgsz <= 8192:
         return f"imgsz {imgsz!r:.20} is not a whole number of pixels from 32 to 8192"
     try:
-        task_specs(meta)
+        specs = task_specs(meta)
+        check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})
     except TeelabError as exc:
         return str(exc)
     return None
@@ -123,11 +143,11 @@ def task_specs(meta: dict) -> list[TaskSpec]:
 def model_from_meta(meta: dict) -> MultiTaskModel:
     """A freshly initialised model of the architecture a checkpoint JSON describes."""
     backbone = build_backbone(meta["scale"])
-    branches = nn.ModuleDict()
-    for spec, task in zip(task_specs(meta), meta["tasks"], strict=True):
-        branches[spec.name] = build_branch(spec, backbone.scale, task.get("head", meta["head"]),
-                                           backbone.out_channels)
-    return MultiTaskModel(backbone, branches)
+    specs = task_specs(meta)
+    heads = {spec.name: task.get("head", meta["head"])
+             for spec, task in zip(specs, meta["tasks"], strict=True)}
+    return MultiTaskModel(backbone, build_branches(specs, backbone.scale, backbone.out_channels,
+                                                   heads, meta.get("shared_geometry", [])))
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",

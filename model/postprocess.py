@@ -26,6 +26,7 @@ class Detections:
     for segment tasks, ``keypoints`` (n, K, 3) for pose tasks (x, y, visibility),
     ``margins`` (n,) the best class score less the second best (the score itself where the
     task has one class): near 0 where two classes tie.
+    ``anchors`` (n,) long: the anchor each detection came from.
     """
 
     boxes: torch.Tensor
@@ -34,6 +35,7 @@ class Detections:
     mask_coef: torch.Tensor | None = None
     keypoints: torch.Tensor | None = None
     margins: torch.Tensor | None = None
+    anchors: torch.Tensor | None = None
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float,
@@ -96,6 +98,7 @@ def select_detections(output: dict, conf: float = 0.25, iou: float = 0.7, max_de
             mask_coef=output["mask_coef"][i][anchors] if "mask_coef" in output else None,
             keypoints=output["kpts"][i][anchors] if "kpts" in output else None,
             margins=_margins(output["scores"][i][anchors]),
+            anchors=anchors,
         ))
     return results
 
@@ -106,6 +109,24 @@ def _margins(scores: torch.Tensor) -> torch.Tensor:
         return scores[:, 0] if scores.numel() else scores.new_zeros(0)
     top = scores.topk(2, dim=-1).values
     return top[:, 0] - top[:, 1]
+
+
+def detections_at(output: dict, lead: list[Detections], conf: float = 0.25) -> list[Detections]:
+    """Another task's detections at the anchors ``lead`` kept, per image: the same boxes and
+    mask coefficients, this task's best class and score, those under ``conf`` dropped, best
+    first. For tasks that share one instance branch (``model.net.shared_geometry``), so that
+    each of their instances has exactly the shape of one of the lead task's."""
+    results = []
+    for i, kept in enumerate(lead):
+        score, cls = output["scores"][i][kept.anchors].max(dim=-1)
+        order = score.argsort(descending=True)
+        order = order[score[order] > conf]
+        results.append(Detections(
+            boxes=kept.boxes[order], scores=score[order], classes=cls[order],
+            mask_coef=None if kept.mask_coef is None else kept.mask_coef[order],
+            margins=_margins(output["scores"][i][kept.anchors[order]]),
+            anchors=kept.anchors[order]))
+    return results
 
 
 def decode_masks(proto: torch.Tensor, coef: torch.Tensor, boxes: torch.Tensor,

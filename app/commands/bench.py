@@ -4,7 +4,7 @@ labelling loop measured (:mod:`app.commands.bench_loop`)."""
 import argparse
 import json
 
-from app.argtypes import comma_list, image_size, positive_int
+from app.argtypes import check_device, comma_list, image_size, positive_int
 from app.commands.info import resolve_tasks
 from common.errors import TeelabError
 
@@ -31,19 +31,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     bench_loop.add_arguments(sub.add_parser(
         "loop", help="the loop measured: simulated review, real retrain, held-out mAP",
         description="the loop measured: simulated review, real retrain, held-out mAP"))
-
-
-def check_device(name: str) -> None:
-    import torch
-
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise TeelabError(f"--device {name!r} is not a device (try cpu or cuda)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise TeelabError(f"--device {name}: CUDA is not available on this machine")
-    if device.type not in ("cpu", "cuda"):
-        raise TeelabError(f"--device {name}: only cpu and cuda are supported")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,8 +83,13 @@ def print_fusion(row) -> None:
     conv = row.conv_gflops_per_s
     print(f"one-task yolov8 n segment (7 classes), {row.gflops:.2f} GFLOPs; a 3x3 conv "
           f"256ch 40x40 runs at {conv:.1f} GFLOP/s")
-    for name, ms in (("unfolded", row.unfolded_ms), ("BN folded", row.folded_ms),
-                     ("folded + channels-last (Predictor)", row.inference_ms)):
+    runs = [("unfolded (torch eager)", row.unfolded_ms), ("BN folded", row.folded_ms),
+            ("folded + channels-last (Predictor)", row.inference_ms)]
+    if row.onnx_ms is None:
+        print("  onnxruntime: not installed (pip install 'teelab[onnx]')")
+    else:
+        runs.append(("onnxruntime (export-model)", row.onnx_ms))
+    for name, ms in runs:
         achieved = row.gflops / ms * 1000
         print(f"  {name:<36}{ms:>8.1f} ms{achieved:>8.1f} GFLOP/s{achieved / conv:>7.0%} of the conv")
     print(f"  fastest runs: folded + channels-last {row.inference_fraction_of_minima:.0%} of the "

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from app.argtypes import comma_list, positive_int
+from app.argtypes import check_device, comma_list, positive_int
 from common.errors import TeelabError
 
 DEFAULT_OUT = Path("runs") / "bench-loop"
@@ -45,7 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _checked(args: argparse.Namespace):
-    from app.commands.bench import check_device
     from app.loop_bench import LoopSettings
     from labeller.queue import MODES
     from model.checkpoint import checkpoint_paths

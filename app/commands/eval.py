@@ -13,11 +13,14 @@ from app.argtypes import add_prediction_arguments, comma_list, image_size
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset folder")
     model = p.add_mutually_exclusive_group(required=True)
-    model.add_argument("--weights", type=Path, metavar="CKPT", help="checkpoint to run")
+    model.add_argument("--weights", type=Path, metavar="CKPT",
+                       help="checkpoint to run (NAME, or NAME.onnx from export-model)")
     model.add_argument("--predictions", type=Path, metavar="DIR",
                        help="score a predictions folder without running a model")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="val")
     p.add_argument("--tasks", type=comma_list, help="tasks to score (default: all in common)")
+    p.add_argument("--grasp-profile", type=Path, metavar="FILE",
+                   help="grasp profile for the grasp scores (default: the shipped one)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--imgsz", type=image_size, help="inference size (default: the checkpoint's)")
     add_prediction_arguments(p)
@@ -30,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     from model.eval.evaluate import evaluate_folders
 
     grasp = df.task_file(args.data, df.GRASP_TASK).is_file()
+    if grasp:  # a bad profile is refused before the model runs
+        from labeller.grasp import load_profile
+
+        profile = load_profile(args.grasp_profile)
     with warnings.catch_warnings(record=True) as caught, tempfile.TemporaryDirectory() as tmp:
         warnings.simplefilter("always")
         if args.predictions is not None:
@@ -41,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         if grasp and df.task_file(predicted, "state").is_file():
             from labeller.grasp_eval import evaluate_grasp
 
-            report["grasp"] = evaluate_grasp(args.data, predicted, args.split)
+            report["grasp"] = evaluate_grasp(args.data, predicted, args.split, profile)
     for warning in caught:
         if issubclass(warning.category, DataWarning):
             print(f"teelab: warning: {warning.message}", file=sys.stderr)
@@ -55,7 +62,7 @@ def _evaluate_weights(args: argparse.Namespace, out: Path | None = None) -> dict
     conf 0.001 and the 100 best per image: mAP wants the low-score tail, and COCOeval
     counts 100 detections per image. ``teelab predict`` uses the same settings.
     """
-    from app.commands.predict import predictor_from_args
+    from app.argtypes import predictor_from_args
     from model.eval.evaluate import evaluate_model
 
     predictor = predictor_from_args(args)

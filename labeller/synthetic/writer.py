@@ -30,7 +30,7 @@ from labeller.synthetic.labels import (
 from labeller.synthetic.polygons import crop_box, mask_box, mask_polygons, smooth_mask
 from labeller.synthetic.scene import DEFAULT_PILE, PileStyle, Scene, render_scene
 from labeller.synthetic.sprite import GarmentMaker
-from model.data.dataset_folder import IMAGES_DIR, coco_document, task_file
+from model.data.dataset_folder import AMODAL_KEY, IMAGES_DIR, coco_document, task_file
 
 JPEG_QUALITY = 90
 
@@ -136,6 +136,12 @@ class DatasetWriter:
             base = {"id": ann_id, "image_id": image_id, **shape, "occluded_fraction": garment.covered}
             state = {**base, "category_id": category_id("state", garment.state),
                      "fold_history": garment.history, "source": garment.source}
+            whole = scene.layout.placed[index].sprite.mask
+            # Seen from above, the image is the table top's own frame and the box the sprite's.
+            if scene.table is None and scene.boxes and whole.shape == mask.shape:
+                amodal = _shape(smooth_mask(whole), box)
+                if amodal is not None:
+                    state[AMODAL_KEY] = amodal["segmentation"]
             if garment.on_top:
                 state["on_top"] = garment.on_top
             self.annotations["state"].append(state)

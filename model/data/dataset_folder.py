@@ -20,6 +20,9 @@ TRAIN_PERCENT = 80
 # Grasp points (COCO keypoints, DESIGN section 2) are derived from the other tasks'
 # instances by rules, never learnt: their file is not a task for training or mAP.
 GRASP_TASK = "grasp"
+# A garment's full (amodal) outline, polygons as ``segmentation``, where it is known; the
+# visible part is ``segmentation``. Synthetic piles write it on ``state`` annotations.
+AMODAL_KEY = "amodal_segmentation"
 
 
 def task_file(folder: Path, task: str) -> Path:

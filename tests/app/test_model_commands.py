@@ -8,18 +8,7 @@ import json
 
 import pytest
 
-from app.cli import main
-from tests.conftest import run_teelab
-
-
-def teelab_here(capsys, *args):
-    """(exit code, stdout, stderr) of ``teelab ARGS`` run in this process."""
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+from tests.conftest import run_teelab, teelab_here
 
 
 @pytest.mark.parametrize("scale,params,gflops", [("n", 3_409_968, 12.6), ("s", 11_821_056, 42.6)])
@@ -54,6 +43,11 @@ def test_bench_json_rows(capsys):
     (row,) = bench["rows"]
     assert row["tasks"] == ["state", "extra"]
     assert set(row) >= {"single_fps", "mtl_fps", "speedup", "predicted_speedup"}
+    # The fusion part: torch eager, folded, as the Predictor runs it, and onnxruntime.
+    fusion = bench["fusion"]
+    for key in ("unfolded_ms", "folded_ms", "inference_ms", "onnx_ms"):
+        assert fusion[key] > 0, (key, fusion)
+    assert 0 < fusion["onnx_fraction"] and fusion["gflops"] > 0
 
 
 @pytest.mark.parametrize("args,message", [

@@ -7,9 +7,10 @@ import pytest
 
 from common.errors import TeelabError
 from common.files import write_json_atomic
-from labeller import edits, import_predictions
+from labeller import edits
 from labeller.importer import import_source
 from labeller.locks import lock_image
+from labeller.preannotate import import_predictions
 from labeller.queue import next_image, progress, set_priorities
 from labeller.records import load_image
 from model.data import dataset_folder as dsf

@@ -7,6 +7,7 @@ import pytest
 from common.errors import TeelabError
 from common.files import write_json_atomic
 from labeller.importer import import_source
+from labeller.opening import open_workspace
 from labeller.records import load_image
 from labeller.schema import load_schema
 from labeller.versions import (
@@ -26,7 +27,8 @@ def test_create_lays_out_the_folder_and_refuses_twice(tmp_path, db_url):  # noqa
     with Workspace.create(tmp_path / "ws", db_url) as ws:
         assert {p.name for p in ws.path.iterdir()} >= {"media", "models", "runs",
                                                         "workspace.json"}
-        assert list(ws.catalog.task_ids) == ["state", "layer", "parts"]
+        # the schema's tasks, then the grasp points' store task (one class per robot action)
+        assert list(ws.catalog.task_ids) == ["state", "layer", "parts", "grasp"]
     with pytest.raises(TeelabError, match="is a workspace already"):
         Workspace.create(tmp_path / "ws", db_url)
     with pytest.raises(TeelabError, match="no teelab workspace"):
@@ -41,7 +43,9 @@ def test_a_workspace_schema_file_adds_tasks_and_classes(tmp_path, db_url):  # no
         "tasks": [{"name": "parts", "type": "segment", "shapes": "own", "parent": "state",
                    "classes": ["collar", "sleeve", "top-half", "bottom-half", "pocket"]},
                   {"name": "stain", "type": "detect", "classes": ["dirt", "ink"]}]}))
-    with Workspace.open(path, db_url) as ws:
+    with Workspace.open(path, db_url) as ws:  # opening alone leaves the store's tasks be
+        assert "stain" in ws.schema.names and "stain" not in ws.catalog.task_ids
+    with open_workspace(path, db_url) as ws:
         assert ws.schema.parts_convention == "actual"
         assert ws.schema.names == ["state", "layer", "parts", "stain"]
         assert ws.catalog.class_id("parts", "pocket") and ws.catalog.class_id("stain", "ink")

@@ -11,9 +11,11 @@ from sqlalchemy import select
 from common.errors import TeelabError
 from common.files import write_json_atomic
 from db.models import Image
-from labeller import build_training_set, edits, import_predictions
+from labeller import edits
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import load_image
+from labeller.training_set import build_training_set
 from model.data import dataset_folder as dsf
 from tests.labeller.test_store_preannotate import predictions_folder
 from tests.store_datasets import make_dataset

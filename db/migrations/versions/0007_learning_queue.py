@@ -3,16 +3,16 @@
 ``doubt`` (the ``uncertain`` order), ``diverse_rank`` and ``mix_rank`` are written when an
 image is pre-annotated; rows migrated here keep doubt 0 and the last rank until then.
 
-Revision ID: 0004
-Revises: 0003
+Revision ID: 0007
+Revises: 0006
 Create Date: 2026-12-21
 """
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0004"
-down_revision = "0003"
+revision = "0007"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
