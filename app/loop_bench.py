@@ -38,6 +38,7 @@ from pathlib import Path
 
 from common.errors import TeelabError
 from common.files import read_json, write_json_atomic
+from common.status import VersionStatus
 from labeller.importer import import_source
 from labeller.preannotate import preannotate
 from labeller.queue import next_image
@@ -120,7 +121,7 @@ def install_model(ws: Workspace, checkpoint: Path, name: str) -> None:
     """Copies a checkpoint into the workspace and makes it the active version."""
     target = ws.models_dir / name
     copy_checkpoint(Path(checkpoint), target, {"version": name})
-    register_model_version(ws, name, checkpoint=target, status="active",
+    register_model_version(ws, name, checkpoint=target, status=VersionStatus.ACTIVE,
                            metrics=read_meta(target).get("metrics", {}))
 
 

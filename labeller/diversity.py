@@ -28,6 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 from sqlalchemy import select, update
 
+from common.status import ImageStatus
 from db.models import RANK_LAST, Image, ImageEmbedding
 from labeller.workspace import Workspace
 
@@ -98,10 +99,10 @@ def rank_queue(ws: Workspace, picks: int = GREEDY_PICKS) -> int:
         rows = session.execute(select(Image.id, Image.status, Image.doubt, ImageEmbedding.vector)
                                .outerjoin(ImageEmbedding, ImageEmbedding.image_id == Image.id)
                                .order_by(Image.id)).all()
-    seeds = np.array([r.vector for r in rows if r.status == "reviewed" and r.vector],
+    seeds = np.array([r.vector for r in rows if r.status == ImageStatus.REVIEWED and r.vector],
                      dtype=np.float64).reshape(-1, DIMS)
-    todo = [r for r in rows if r.status != "reviewed" and r.vector]
-    unranked = [r.id for r in rows if r.status != "reviewed" and not r.vector]
+    todo = [r for r in rows if r.status != ImageStatus.REVIEWED and r.vector]
+    unranked = [r.id for r in rows if r.status != ImageStatus.REVIEWED and not r.vector]
     vectors = np.array([r.vector for r in todo], dtype=np.float64).reshape(-1, DIMS)
     diverse = _ranks(greedy_order(vectors, seeds, picks=picks))
     mix = _ranks(greedy_order(vectors, seeds, np.array([r.doubt for r in todo]) + 1e-6, picks))

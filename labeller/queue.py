@@ -61,11 +61,11 @@ def _candidates(session: Session, user: str, mode: str, skip: Collection[int]) -
         query = query.where(Image.status == ImageStatus.UNREVIEWED).order_by(
             Image.priority.desc(), Image.uncertainty.desc(), Image.id)
     elif mode == "uncertain":
-        query = query.where(Image.status == "unreviewed").order_by(Image.doubt.desc(), Image.id)
+        query = query.where(Image.status == ImageStatus.UNREVIEWED).order_by(Image.doubt.desc(), Image.id)
     elif mode == "diverse":
-        query = query.where(Image.status == "unreviewed").order_by(Image.diverse_rank, Image.id)
+        query = query.where(Image.status == ImageStatus.UNREVIEWED).order_by(Image.diverse_rank, Image.id)
     elif mode == "mix":
-        query = query.where(Image.status == "unreviewed").order_by(Image.mix_rank, Image.id)
+        query = query.where(Image.status == ImageStatus.UNREVIEWED).order_by(Image.mix_rank, Image.id)
     elif mode == "review-errors":
         query = query.where(Image.error_count > 0).order_by(Image.error_count.desc(), Image.id)
     elif mode == "occluded-piles":

@@ -47,6 +47,25 @@ def test_head_read_from_the_scripts_is_alembics_head(tmp_path):
     engine.dispose()
 
 
+def test_the_learning_queue_migration_follows_the_pile_tools_one(tmp_path):
+    script = ScriptDirectory.from_config(alembic_config())
+    assert script.get_revision("0007").down_revision == "0006"
+    assert head_revision() == "0007"
+    engine = make_engine(sqlite_url(tmp_path / "t.db"))
+    upgrade(engine, "0006")  # a store as issue 20's release left it
+    now = datetime(2024, 1, 1)
+    with engine.begin() as conn:
+        conn.execute(text(
+            "INSERT INTO images (sha256, file_name, media_name, width, height, size_bytes, "
+            "status, version, created_at) VALUES ('abc', 'a.png', 'abc.png', 100, 80, 10, "
+            "'unreviewed', 0, :now)"), {"now": now})
+    upgrade(engine)
+    with engine.connect() as conn:
+        row = conn.execute(text("SELECT doubt, diverse_rank, mix_rank FROM images")).one()
+    assert tuple(row) == (0.0, 2**31 - 1, 2**31 - 1)  # unranked until pre-annotated
+    engine.dispose()
+
+
 def test_an_older_workspace_is_upgraded_when_opened(tmp_path, db_url):  # noqa: F811
     path = tmp_path / "old"
     path.mkdir()

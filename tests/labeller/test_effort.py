@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 import shutil
 
-from labeller import edits, import_predictions
+from labeller import edits
 from labeller.effort import effort_by_version
 from labeller.importer import import_source
+from labeller.preannotate import import_predictions
 from labeller.records import load_image
 from labeller.simulated_annotator import SimulatedAnnotator, read_truth
 from labeller.synthetic import generate_dataset
