@@ -328,3 +328,28 @@ def test_an_onnx_export_of_a_shared_model_keeps_one_shape_per_garment(tmp_path):
     (result,) = predictor.predict([image])
     shapes = {(inst.box, inst.mask.tobytes()) for inst in result["state"]}
     assert result["layer"] and all((inst.box, inst.mask.tobytes()) in shapes for inst in result["layer"])
+
+
+def test_review_proposals_keep_one_shape_per_garment_where_the_lead_is_unsure():
+    """predict_for_review selects under ``conf`` (to count the near misses); a layer
+    detection at an anchor whose state detection is under ``conf`` is a near miss too, so
+    no layer proposal stands where no state proposal does."""
+    import numpy as np
+
+    from model.predictor import Predictor
+
+    model = shared_model().eval()
+    with torch.no_grad():  # state straddles conf; layer is sure everywhere
+        for task, bias in (("state", 0.0), ("layer", 3.0)):
+            for level in model.tasks["state+layer"].head.cls[task]:
+                level[-1].bias.fill_(bias)
+    images = [np.random.default_rng(k).integers(0, 255, (IMGSZ, IMGSZ, 3), dtype=np.uint8)
+              for k in range(2)]
+    reviews = Predictor(model, imgsz=IMGSZ, conf=0.5).predict_for_review(images)
+    assert any(r.low_confidence["state"] for r in reviews)  # the case this test is about
+    for review in reviews:
+        result = review.instances
+        shapes = {(inst.box, inst.mask.tobytes()) for inst in result["state"]}
+        assert all((inst.box, inst.mask.tobytes()) in shapes for inst in result["layer"])
+        assert len(result["layer"]) <= len(result["state"])
+        assert review.low_confidence["layer"] >= review.low_confidence["state"]
