@@ -119,3 +119,17 @@ def predictor_from_args(args: argparse.Namespace):
         raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "
                           f"(it has: {', '.join(predictor.specs)})")
     return predictor
+
+
+def check_device(name: str) -> None:
+    """Refuses a ``--device`` this machine cannot run (torch is imported here only)."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise TeelabError(f"--device {name!r} is not a device (try cpu or cuda)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise TeelabError(f"--device {name}: CUDA is not available on this machine")
+    if device.type not in ("cpu", "cuda"):
+        raise TeelabError(f"--device {name}: only cpu and cuda are supported")

@@ -1,9 +1,10 @@
-"""``teelab bench``: the seed paper's Table III on this machine."""
+"""``teelab bench``: the seed paper's Table III on this machine; ``teelab bench loop``: the
+labelling loop measured (:mod:`app.commands.bench_loop`)."""
 
 import argparse
 import json
 
-from app.argtypes import comma_list, image_size, positive_int
+from app.argtypes import check_device, comma_list, image_size, positive_int
 from app.commands.info import resolve_tasks
 from common.errors import TeelabError
 
@@ -24,22 +25,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="table: single- vs multi-task (Table III); fusion: folded batch norm "
                         "against a 3x3 convolution's throughput; all: both")
     p.add_argument("--json", action="store_true")
+    sub = p.add_subparsers(dest="bench_kind", metavar="loop")
+    from app.commands import bench_loop
 
-
-def check_device(name: str) -> None:
-    import torch
-
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise TeelabError(f"--device {name!r} is not a device (try cpu or cuda)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise TeelabError(f"--device {name}: CUDA is not available on this machine")
-    if device.type not in ("cpu", "cuda"):
-        raise TeelabError(f"--device {name}: only cpu and cuda are supported")
+    bench_loop.add_arguments(sub.add_parser(
+        "loop", help="the loop measured: simulated review, real retrain, held-out mAP",
+        description="the loop measured: simulated review, real retrain, held-out mAP"))
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "bench_kind", None) == "loop":
+        from app.commands import bench_loop
+
+        return bench_loop.run(args)
     from model.eval.bench import machine_description, run_bench, run_fusion_bench
 
     specs = resolve_tasks(args.tasks)

@@ -12,7 +12,7 @@ from app.ui.text import as_text
 from app.ui.views import ImageView, Notice
 from common.errors import TeelabError
 from labeller import locks, queue
-from labeller.queue import MODES
+from labeller.queue import MODE_HELP, MODES
 from labeller.workspace import Workspace
 
 
@@ -25,6 +25,11 @@ def progress_markdown(progress: Mapping[str, tuple[int, int]]) -> str:
     total = sum(t for _, t in progress.values())
     rows.append(f"| **all** | **{done} / {total}** |")
     return "| split | reviewed |\n|---|---|\n" + "\n".join(rows)
+
+
+def order_markdown(mode: str) -> str:
+    """The active queue order and what it serves first."""
+    return f"**Order:** {as_text(mode)}: {as_text(MODE_HELP.get(mode, ''))}"
 
 
 def image_markdown(view: ImageView | None, position: str = "") -> str:
@@ -48,6 +53,7 @@ class QueuePanel:
             self.mode = gui.add_dropdown("Mode", list(MODES), initial_value=mode)
             self.mode.on_update(
                 lambda e: e.client is not None and act(Action.SET_MODE, self.mode.value))
+            self.order = gui.add_markdown(order_markdown(mode))
             self.moves = gui.add_button_group("Move", list(MOVE_BUTTONS))
             self.moves.on_click(lambda e: act(MOVE_BUTTONS[e.target.value]))
             self.goto = gui.add_text("Go to image", "", hint="file name or image id")
@@ -55,6 +61,9 @@ class QueuePanel:
                 lambda _e: act(Action.OPEN_IMAGE, self.goto.value.strip()))
             self.bar = gui.add_progress_bar(0.0)
             self.progress = gui.add_markdown(progress_markdown({}))
+
+    def show_order(self, mode: str) -> None:
+        self.order.content = order_markdown(mode)
 
     def show_image(self, view: ImageView | None, position: str = "") -> None:
         self.image.content = image_markdown(view, position)

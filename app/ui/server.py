@@ -78,8 +78,8 @@ class Hub:
     """What every client shares. ``lock`` guards ``sessions``."""
 
     def __init__(self, ws: Workspace, token: str | None,
-                 event_loop: asyncio.AbstractEventLoop | None = None) -> None:
-        self.ws, self.token = ws, token
+                 event_loop: asyncio.AbstractEventLoop | None = None, queue: str = "label") -> None:
+        self.ws, self.token, self.queue = ws, token, queue
         self.event_loop = event_loop  # viser's, where sessions wait for a message window
         self.layout = TaskLayout.of(ws)
         self.pixels = PixelCache(ws)
@@ -185,12 +185,13 @@ class Hub:
 
 
 def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str | None,
-          stop: threading.Event | None = None) -> None:
-    """Runs the UI until ``stop`` is set (or forever)."""
+          stop: threading.Event | None = None, queue: str = "label") -> None:
+    """Runs the UI until ``stop`` is set (or forever); annotators start in queue order
+    ``queue``."""
     check_bind(host, token)
     ws = open_workspace(workspace, db_url, create=True)
     server = viser.ViserServer(host=host, port=port, verbose=False)
-    hub = Hub(ws, token, server.get_event_loop())
+    hub = Hub(ws, token, server.get_event_loop(), queue)
     server.gui.configure_theme(titlebar_content=None, control_layout="fixed",
                                control_width="large", show_share_button=False)
     # Image rows run along +y; with -y up, the camera at -z shows them top to bottom.
@@ -221,8 +222,8 @@ def serve(workspace: Path, db_url: str | None, host: str, port: int, token: str 
     scheduler = retrain.RetrainScheduler(ws, on_change=hub.run_changed).start()
     model = hub.model_summary()
     usable = "" if model.can_preannotate else f" ({model.note or 'not usable'})"
-    print(f"teelab: serving {workspace} at http://{host}:{port}; active model: "
-          f"{model.name or 'none'}{usable}", flush=True)
+    print(f"teelab: serving {workspace} at http://{host}:{port}; queue order {queue}; "
+          f"active model: {model.name or 'none'}{usable}", flush=True)
     try:
         stop.wait()
     finally:

@@ -50,7 +50,7 @@ class AnnotatorSession:
     def __init__(self, hub, client: viser.ClientHandle, user: str) -> None:
         self.hub, self.client, self.user = hub, client, user
         self.lock = threading.RLock()
-        self.walker = QueueWalker(hub.ws, user)
+        self.walker = QueueWalker(hub.ws, user, hub.queue)
         self.screen: Screen | None = None
         self.actions: dict[Action, Callable[..., None]] = {}
 
@@ -180,6 +180,7 @@ class AnnotatorSession:
             self.notify(notice)
         if move.mode is not None:
             self.screen.queue_panel.mode.value = move.mode
+        self.screen.queue_panel.show_order(self.walker.mode)
         if move.image_id is not None:
             self.tools.reset()
             self.screen.show(move.image_id)
