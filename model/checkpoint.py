@@ -45,6 +45,13 @@ def inference_size(meta: dict) -> int:
     return int(meta.get("predict_imgsz") or meta.get("imgsz") or 640)
 
 
+def inference_size_problem(size: object) -> str | None:
+    """Why ``size`` cannot be a ``predict_imgsz``, or None."""
+    if type(size) is not int or not 32 <= size <= 8192 or size % 32:
+        return f"predict_imgsz {size!r:.20} is not a multiple of 32 from 32 to 8192"
+    return None
+
+
 def carried_inference_size(parent: dict, imgsz: int) -> dict:
     """The ``predict_imgsz`` a model fine-tuned from ``parent`` (its JSON) at ``imgsz`` keeps:
     the parent's, where it trained at the same size (garments then keep their scale); none
@@ -142,8 +149,10 @@ def _meta_problem(meta: dict) -> str | None:
     if type(imgsz) is not int or not 32 <= imgsz <= 8192:
         return f"imgsz {imgsz!r:.20} is not a whole number of pixels from 32 to 8192"
     size = meta.get("predict_imgsz")
-    if size is not None and (type(size) is not int or not 32 <= size <= 8192 or size % 32):
-        return f"predict_imgsz {size!r:.20} is not a multiple of 32 from 32 to 8192"
+    if size is not None:
+        problem = inference_size_problem(size)
+        if problem:
+            return problem
     try:
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})

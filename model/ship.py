@@ -11,19 +11,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from model.checkpoint import load_checkpoint, read_meta, save_checkpoint
+from common.errors import TeelabError
+from model.checkpoint import inference_size_problem, load_checkpoint, read_meta, save_checkpoint
 
 KEEP = ("imgsz", "predict_imgsz", "parts_convention", "data", "metrics", "train", "epoch")
 
 
 def ship(source: Path, target: Path, predict_imgsz: int | None = None) -> Path:
+    problem = predict_imgsz is not None and inference_size_problem(predict_imgsz)
+    if problem:  # before anything is written: a bad size must not replace a good copy
+        raise TeelabError(problem)
     model, _ = load_checkpoint(source)
     meta = read_meta(source)
     extra = {key: meta[key] for key in KEEP if key in meta}
     if predict_imgsz is not None:
         extra["predict_imgsz"] = predict_imgsz
-    weights, json_path = save_checkpoint(model, target, {**extra, "parent": str(source)}, half=True)
-    read_meta(json_path)  # a bad --predict-imgsz fails here, as it would on every load
+    weights, _ = save_checkpoint(model, target, {**extra, "parent": str(source)}, half=True)
     return weights
 
 
@@ -34,7 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--predict-imgsz", type=int, default=None, metavar="N",
                         help="input size the copy predicts at by default (a multiple of 32)")
     args = parser.parse_args(argv)
-    weights = ship(args.source, args.target, args.predict_imgsz)
+    try:
+        weights = ship(args.source, args.target, args.predict_imgsz)
+    except TeelabError as exc:
+        parser.error(str(exc))
     print(f"{weights} ({weights.stat().st_size / 1e6:.1f} MB)")
     return 0
 

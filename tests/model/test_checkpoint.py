@@ -96,6 +96,16 @@ def test_a_chosen_inference_size_is_the_predictors_default_and_ships(model, tmp_
     assert read_meta(tmp_path / "again")["predict_imgsz"] == 96  # a copy of a copy keeps it
 
 
+def test_shipping_a_bad_inference_size_is_refused_before_anything_is_written(model, tmp_path, capsys):
+    save_checkpoint(model, tmp_path / "trained", {"imgsz": 64})
+    assert ship_main([str(tmp_path / "trained"), str(tmp_path / "ship")]) == 0
+    before = (tmp_path / "ship.json").read_bytes()
+    with pytest.raises(SystemExit) as stop:
+        ship_main([str(tmp_path / "trained"), str(tmp_path / "ship"), "--predict-imgsz", "100"])
+    assert stop.value.code == 2 and "predict_imgsz 100 is not a multiple of 32" in capsys.readouterr().err
+    assert (tmp_path / "ship.json").read_bytes() == before  # the good copy is kept
+
+
 @pytest.mark.parametrize("size", [100, 0, "384", 16384, True])
 def test_a_bad_inference_size_is_refused_when_read(model, tmp_path, size):
     save_checkpoint(model, tmp_path / "m", {"imgsz": 64, "predict_imgsz": size})
