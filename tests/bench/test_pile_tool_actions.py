@@ -202,12 +202,19 @@ def _blob(record, pair: Pair):
         mask_of(g, record.width, record.height), union))
 
 
-def _today(page, screen, store, image_id, pair: Pair, count: Count) -> None:
+def _select_blob(page, screen, store, image_id, pair: Pair, count: Count):
+    """Clicks the merged blob (one click) and waits until the panel names it; returns
+    (the record before the fix, the blob)."""
     record = store.image(image_id)
     blob = _blob(record, pair)
     page.mouse.click(*screen.to_screen(*clear_points(record)[blob.id][:2]))
     count.add("clicks")
     ui.wait_text(page, rf"Shape #{blob.id}\b")
+    return record, blob
+
+
+def _today(page, screen, store, image_id, pair: Pair, count: Count) -> None:
+    _, blob = _select_blob(page, screen, store, image_id, pair, count)
     ui.press(page, "Delete")
     count.add("keys")
     store.wait_for(image_id, lambda r: r.shape(blob.id).rejected, timeout_s=WAIT_S)
@@ -216,11 +223,7 @@ def _today(page, screen, store, image_id, pair: Pair, count: Count) -> None:
 
 
 def _pile_tools(page, screen, store, image_id, pair: Pair, count: Count) -> None:
-    record = store.image(image_id)
-    blob = _blob(record, pair)
-    page.mouse.click(*screen.to_screen(*clear_points(record)[blob.id][:2]))
-    count.add("clicks")
-    ui.wait_text(page, rf"Shape #{blob.id}\b")
+    record, _ = _select_blob(page, screen, store, image_id, pair, count)
     ui.press(page, "i")
     count.add("keys")
     ui.wait_text(page, "Separate tool")  # the mode is on before the click that seeds it
