@@ -6,12 +6,14 @@ fraction: 0.005 is half a point) and at least one task's rises. Tasks without ma
 (detect, pose) are compared by box mAP50-95. A task the active model lacks counts as
 rising from 0.
 
-A drop blocks only where the validation split holds at least ``MIN_INSTANCES`` of that
-task's instances (three or four piles). A young workspace's split is a fifth of a few
-reviewed images, sometimes one: on its five garments mAP50-95 swings by ten points between
-near-identical models, and the gate kept out a candidate that scored better on forty
-held-out piles (``teelab bench loop``, README). Such a drop is named in the reason instead,
-as too few to judge; a rise still counts.
+A task is judged only where the validation split holds at least ``MIN_INSTANCES`` of its
+instances (three or four piles). A young workspace's split is a fifth of a few reviewed
+images, sometimes one: on its five garments mAP50-95 swings by ten points between
+near-identical models. Read as a fall, that kept out a candidate that scored better on forty
+held-out piles; read as a rise, it promoted candidates 37 points worse there (``teelab bench
+loop``, README). So on too few instances neither a fall nor a rise counts: the task is named
+in the reason as too few to judge, and where no task can be judged the candidate waits for
+more reviews. A task the active model lacks is judged on any number (it can only gain).
 """
 
 from __future__ import annotations
@@ -84,10 +86,15 @@ def decide(candidate: dict, active: dict, tasks: Sequence[str],
     if all(n == 0 for n in images if n is not None) and any(n is not None for n in images):
         return GateDecision(False, "kept as candidate: the validation split has no labelled "
                             "images yet", threshold, comparisons)
-    judged = {c.task: _instances(candidate, c.task) for c in comparisons}
-    drops = [c for c in comparisons if c.delta < -threshold
-             and (judged[c.task] is None or judged[c.task] >= MIN_INSTANCES)]
-    unjudged = [c for c in comparisons if c.delta < -threshold and c not in drops]
+    counts = {c.task: _instances(candidate, c.task) for c in comparisons}
+    unjudged = [c for c in comparisons if _too_few(counts[c.task]) and task_score(active, c.task)]
+    judged = [c for c in comparisons if c not in unjudged]
+    notes = "".join(f"; {c.task} is on {counts[c.task]} validation instances, too few to judge "
+                    f"(fewer than {MIN_INSTANCES})" for c in unjudged)
+    if not judged:
+        return GateDecision(False, f"kept as candidate: the validation split is too small to "
+                            f"judge (review more images){notes}", threshold, comparisons)
+    drops = [c for c in judged if c.delta < -threshold]
     if drops:
         worst = min(drops, key=lambda c: c.delta)
         kind = "mask" if worst.metric == "segm" else "box"
@@ -95,16 +102,17 @@ def decide(candidate: dict, active: dict, tasks: Sequence[str],
             f"kept as candidate: {worst.task} {kind} mAP50-95 fell {_points(-worst.delta)} "
             f"points ({_points(worst.active)} -> {_points(worst.candidate)}), more than the "
             f"allowed {_points(threshold)}"), threshold, comparisons)
-    gains = [c for c in comparisons if c.delta > 0]
-    if not gains:
-        return GateDecision(False, "kept as candidate: no task improved on the validation "
-                            "split", threshold, comparisons)
+    if not any(c.delta > 0 for c in judged):
+        return GateDecision(False, f"kept as candidate: no task improved on the validation "
+                            f"split{notes}", threshold, comparisons)
     summary = ", ".join(f"{c.task} {'+' if c.delta >= 0 else ''}{_points(c.delta)}"
-                        for c in comparisons)
-    notes = "".join(f"; {c.task}'s fall is on {judged[c.task]} validation instances, too few "
-                    f"to judge (fewer than {MIN_INSTANCES})" for c in unjudged)
+                        for c in judged)
     return GateDecision(True, f"promoted: mAP50-95 points {summary}{notes}", threshold,
                         comparisons)
+
+
+def _too_few(count: int | None) -> bool:
+    return count is not None and count < MIN_INSTANCES
 
 
 def _instances(metrics: dict, task: str) -> int | None:

@@ -60,20 +60,40 @@ def test_without_validation_images_nothing_is_promoted():
     assert "no task could be scored" in decide({}, metrics(state=0.1), ["state"]).reason
 
 
-def test_a_drop_on_too_few_validation_instances_does_not_block():
-    def counted(n, **maps):
-        doc = metrics(**maps)
-        for entry in doc["tasks"].values():
-            entry["instances"] = n
-        return doc
+def counted(n, **maps):
+    """metrics() with ``n`` validation instances per task."""
+    doc = metrics(**maps)
+    for entry in doc["tasks"].values():
+        entry["instances"] = n
+    return doc
+
+
+def test_on_too_few_validation_instances_neither_a_fall_nor_a_rise_counts():
     # One validation image of a young workspace: 5 garments, state falls 11 points.
-    few = decide(counted(5, state=0.23, layer=0.49), counted(5, state=0.34, layer=0.45),
-                 ["state", "layer"])
-    assert few.promote
-    assert "state's fall is on 5 validation instances, too few to judge (fewer than 15)" \
-        in few.reason
+    fall = decide(counted(5, state=0.23, layer=0.49), counted(5, state=0.34, layer=0.45),
+                  ["state", "layer"])
+    assert not fall.promote
+    assert fall.reason.startswith("kept as candidate: the validation split is too small")
+    assert "state is on 5 validation instances, too few to judge (fewer than 15)" in fall.reason
+    # The same numbers the other way round: a rise on 5 garments is noise too.
+    rise = decide(counted(5, state=0.34, layer=0.49), counted(5, state=0.23, layer=0.45),
+                  ["state", "layer"])
+    assert not rise.promote and "too small to judge" in rise.reason
     enough = decide(counted(MIN_INSTANCES, state=0.23, layer=0.49),
                     counted(MIN_INSTANCES, state=0.34, layer=0.45), ["state", "layer"])
     assert not enough.promote and "state mask mAP50-95 fell 11.00 points" in enough.reason
-    nothing_up = decide(counted(5, state=0.23), counted(5, state=0.34), ["state"])
-    assert not nothing_up.promote  # a rise is still needed
+    up = decide(counted(MIN_INSTANCES, state=0.34, layer=0.49),
+                counted(MIN_INSTANCES, state=0.23, layer=0.45), ["state", "layer"])
+    assert up.promote and up.reason == "promoted: mAP50-95 points state +11.00, layer +4.00"
+
+
+def test_a_judged_task_decides_beside_one_with_too_few_instances():
+    candidate, active = counted(40, state=0.34), counted(40, state=0.30)
+    candidate["tasks"]["layer"] = counted(5, layer=0.10)["tasks"]["layer"]
+    active["tasks"]["layer"] = counted(5, layer=0.40)["tasks"]["layer"]
+    decision = decide(candidate, active, ["state", "layer"])
+    assert decision.promote, decision.reason
+    assert "layer is on 5 validation instances, too few to judge" in decision.reason
+    # A task the active model lacks can only gain: it is judged on any number.
+    new_task = decide(counted(5, state=0.30, extra=0.1), counted(5, state=0.30), ["state", "extra"])
+    assert new_task.promote and "extra +10.00" in new_task.reason
