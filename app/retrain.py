@@ -41,13 +41,15 @@ def train_command(ws: Workspace, run_id: int, settings: RetrainSettings) -> list
     arguments (the command reads them into the run's config, which it saves once)."""
     command = [sys.executable, "-m", "app.cli", "train", "--workspace", str(ws.path),
                "--from-active", "--run-id", str(run_id), "--epochs", str(settings.epochs),
-               "--batch", str(settings.batch), "--lr", repr(settings.lr),
+               "--batch", str(settings.batch), "--optimizer", settings.optimizer,
+               "--lr", repr(settings.lr),
                "--workers", str(settings.workers), "--nproc", str(settings.nproc),
                "--promote-threshold", repr(settings.threshold)]
     if settings.imgsz:
         command += ["--imgsz", str(settings.imgsz)]
     if settings.device:
         command += ["--device", settings.device]
+    command.append("--freeze-bn" if settings.freeze_bn else "--no-freeze-bn")
     if not settings.preannotate:
         command.append("--no-preannotate")
     return command + list(settings.extra_args)

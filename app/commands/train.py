@@ -1,5 +1,7 @@
 """``teelab train``: train or fine-tune the multi-task model."""
 
+from __future__ import annotations
+
 import argparse
 import json
 import os
@@ -7,6 +9,7 @@ import signal
 import sys
 from dataclasses import fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.argtypes import (
     comma_list,
@@ -19,6 +22,9 @@ from app.argtypes import (
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
 from common.errors import TeelabError
+
+if TYPE_CHECKING:
+    from labeller.retrain.settings import RetrainSettings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,12 +52,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=positive_int, default=16)
     p.add_argument("--lr", type=positive_float, default=None,
                    help="initial learning rate (default: 1e-3 for adamw, 0.01 for sgd)")
-    p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw")
+    p.add_argument("--optimizer", choices=("adamw", "sgd"), default=None,
+                   help="default: adamw; with --workspace --from-active, the workspace's "
+                        "retrain setting (sgd unless set)")
     p.add_argument("--schedule", choices=("cosine", "step"), default="cosine")
     p.add_argument("--augment", choices=("default", "light", "off"), default="default",
                    help="augmentation strength (light: small shifts and colour changes only)")
     p.add_argument("--no-parts-crops", dest="parts_crops", action="store_false",
                    help="train parts on full images only, without the per-garment crops")
+    p.add_argument("--freeze-bn", action=argparse.BooleanOptionalAction, default=None,
+                   help="keep BatchNorm's statistics and weights from the start weights "
+                        "(default: on for --workspace --from-active, from the workspace's "
+                        "retrain settings; off otherwise)")
     p.add_argument("--fresh", type=Path, metavar="RECIPE",
                    help="train on a fresh synthetic mix every epoch (a JSON recipe, see "
                         "docs/readme-train.md); --data then gives only the fixed val split")
@@ -82,14 +94,26 @@ def config_from_args(args: argparse.Namespace, data: Path, out: Path):
     given = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
     return TrainConfig(**{**given, "data": data, "out": out, "imgsz": args.imgsz or 640,
                           "val_images": args.val_images or None,
+                          "freeze_bn": bool(args.freeze_bn),
+                          "optimizer": args.optimizer or "adamw",
                           "fresh": str(args.fresh) if args.fresh else None})
 
 
-def retrain_request(args: argparse.Namespace):
+# What a fine-tune of the active model takes from the workspace's retrain settings where
+# the command line is silent (labeller/retrain/settings.py says why each default).
+FINE_TUNE_SETTINGS = ("optimizer", "lr", "freeze_bn")
+
+
+def retrain_request(args: argparse.Namespace, settings: RetrainSettings):
     """``teelab train --workspace``'s arguments as the run's request (the job gives the
-    config its own data and run folders)."""
+    config its own data and run folders). A fine-tune of the active model takes the
+    optimiser, learning rate and frozen BatchNorm that the command line leaves open from
+    the workspace's retrain settings (``retrain.json``), as a run the UI starts does."""
     from labeller.retrain.job import RetrainRequest
 
+    if args.from_active:
+        args = argparse.Namespace(**{**vars(args), **{
+            key: getattr(settings, key) for key in FINE_TUNE_SETTINGS if getattr(args, key) is None}})
     return RetrainRequest(train=config_from_args(args, args.workspace, args.workspace),
                           imgsz=args.imgsz, nproc=args.nproc, from_active=args.from_active,
                           promote_threshold=args.promote_threshold,
@@ -104,9 +128,10 @@ def train_workspace(args: argparse.Namespace) -> int:
     """The ``--workspace`` branch: one retrain run (``labeller.retrain.job``)."""
     from labeller.opening import open_workspace
     from labeller.retrain.job import RunInterrupted, run_retrain
+    from labeller.retrain.settings import load_settings
 
-    request = retrain_request(args)
     with open_workspace(args.workspace, args.db) as ws:
+        request = retrain_request(args, load_settings(ws))
         # Cancelling (SIGTERM) is Ctrl-C: the loop keeps its last checkpoint, the row says why.
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:

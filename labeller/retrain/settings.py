@@ -33,7 +33,12 @@ class RetrainSettings:
     epochs: int = 30
     batch: int = 16
     imgsz: int | None = None         # None: the active model's
+    # A fine-tune on a few dozen reviewed piles (teelab bench loop, README): AdamW at 1e-3
+    # forgot more than it learned, and BatchNorm following eight images a step cost points
+    # with no weight change at all; SGD at 1e-3 with frozen BatchNorm raised both tasks.
+    optimizer: str = "sgd"
     lr: float = 1e-3
+    freeze_bn: bool = True           # BatchNorm keeps the active model's statistics
     workers: int = 2
     nproc: int = 1                   # > 1: under torchrun
     device: str | None = None        # None: CUDA when present, else CPU
@@ -62,6 +67,8 @@ def load_settings(ws: Workspace) -> RetrainSettings:
 def save_settings(ws: Workspace, settings: RetrainSettings) -> None:
     if settings.every_reviews < 1 or settings.min_interval_min < 0:
         raise TeelabError("every_reviews must be at least 1 and min_interval_min at least 0")
+    if settings.optimizer not in ("adamw", "sgd"):
+        raise TeelabError(f"optimizer is adamw or sgd, got {settings.optimizer!r}")
     if not 0 <= settings.threshold < 1:
         raise TeelabError(f"threshold is a fraction in 0..1, got {settings.threshold}")
     write_json_atomic(ws.path / SETTINGS_FILE, asdict(settings))

@@ -38,6 +38,7 @@ from model.threads import apply_thread_policy
 from model.train.curves import draw_curves
 from model.train.distributed import Rank, init_from_env, pick_device, shutdown
 from model.train.ema import ModelEMA
+from model.train.frozen_norm import keep_norm_statistics
 from model.train.interrupt import StepBoundaryInterrupt
 from model.train.metrics_log import append_metrics, read_metrics
 from model.train.schedule import learning_rate
@@ -81,6 +82,7 @@ class TrainConfig:
     parts_convention: str = "visual"
     max_steps: int | None = None  # stop early after this many optimiser steps (tests, DDP check)
     fresh: str | None = None  # the recipe of a fresh synthetic mix every epoch (recorded only)
+    freeze_bn: bool = False  # BatchNorm keeps the start weights' statistics (model/train/frozen_norm.py)
 
     @property
     def base_lr(self) -> float:
@@ -283,6 +285,8 @@ class _Run:
             self.folder = folder
         setup.set_epoch(epoch)
         setup.model.train()
+        if config.freeze_bn:
+            keep_norm_statistics(setup.model)
         sums: dict[str, dict[str, float]] = {}
         steps, stop, lr = 0, False, 0.0
         bar = tqdm(setup.loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch",

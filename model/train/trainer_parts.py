@@ -29,6 +29,7 @@ from model.net.build import build_model
 from model.net.multitask import MultiTaskModel
 from model.predictor import Predictor
 from model.train.distributed import Rank
+from model.train.frozen_norm import freeze_norm_weights
 from model.train.multitask_loss import MultiTaskLoss
 
 # Augmentation strengths by name. "light" keeps the colours and the flip and moves shapes
@@ -79,6 +80,8 @@ class TrainingSetup:
                               f"(found: {', '.join(present)})")
         torch.manual_seed(config.seed)
         model, parent, inherited = _initial_model(config, wanted)
+        if config.freeze_bn:
+            freeze_norm_weights(model)
         specs = [model.specs[name] for name in wanted]
         train_set = (_training_set(config, specs, config.data) if train_folder is None
                      else _fresh_and_fixed(config, specs, train_folder))

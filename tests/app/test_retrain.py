@@ -38,7 +38,11 @@ RUN_TIMEOUT_S = 1500
 
 
 def settings(**changes) -> retrain_settings.RetrainSettings:
-    base = dict(epochs=1, batch=4, lr=2e-3, workers=0, threads=1, nice=0)
+    # The start here is a one-epoch model, not a trained one: it learns in a few CPU minutes
+    # with AdamW and its BatchNorm free. The workspace defaults (SGD, frozen BatchNorm) are
+    # for fine-tuning a trained model (tests/app/test_retrain_config.py checks they apply).
+    base = dict(epochs=1, batch=4, optimizer="adamw", lr=2e-3, freeze_bn=False, workers=0,
+                threads=1, nice=0)
     return retrain_settings.RetrainSettings(**{**base, **changes})
 
 

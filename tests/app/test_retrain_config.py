@@ -62,3 +62,30 @@ def test_every_torchrun_rank_trains_with_the_runs_saved_config(tmp_path):
         version = get_model_version(ws, run["version"])
         published = read_meta(version.checkpoint_path(ws))
     assert (published["head"], published["scale"]) == ("yolov8", "s")
+
+
+def test_a_fine_tune_takes_lr_and_frozen_batchnorm_from_the_workspace_unless_told(tmp_path):
+    make_dataset(tmp_path / "src", n=8)
+    assert run_teelab("import", "src", "--workspace", "ws", cwd=tmp_path).returncode == 0
+    tiny = ["--tasks", "state", "--imgsz", "64", "--epochs", "1", "--batch", "4", "--workers",
+            "0", "--device", "cpu", "--val-images", "1", "--max-steps", "1", "--threads", "1",
+            "--no-parts-crops", "--no-preannotate", "--json"]
+
+    def saved_config(*args: str) -> dict:
+        result = run_teelab("train", "--workspace", "ws", *args, *tiny, cwd=tmp_path,
+                            env={"OMP_NUM_THREADS": "1"})
+        assert result.returncode == 0, result.stderr[-3000:]
+        run = json.loads(result.stdout)["run"]
+        return json.loads((tmp_path / "ws" / "runs" / f"run-{run}" / "config.json").read_text())
+
+    def chosen(*args: str) -> tuple:
+        config = saved_config(*args)
+        return config["optimizer"], config["lr"], config["freeze_bn"]
+
+    # No active version yet: a plain training, with the optimiser's own learning rate.
+    assert chosen() == ("adamw", None, False)
+    assert chosen("--from-active") == ("sgd", 1e-3, True)
+    settings = {"optimizer": "adamw", "lr": 3e-4, "freeze_bn": False}
+    (tmp_path / "ws" / "retrain.json").write_text(json.dumps(settings))
+    assert chosen("--from-active") == ("adamw", 3e-4, False)
+    assert chosen("--from-active", "--lr", "2e-5", "--freeze-bn") == ("adamw", 2e-5, True)

@@ -119,6 +119,24 @@ def test_weights_fine_tunes_and_adds_a_task(data, tmp_path):
     assert 0 < max(moved) < 1e-3  # one small step away from the parent's weights
 
 
+@pytest.mark.parametrize("freeze", [True, False])
+def test_freeze_bn_keeps_the_start_models_norm_layers_and_trains_the_rest(data, tmp_path, freeze):
+    parent = build_model(specs_from_folder(data, ["state"]))
+    save_checkpoint(parent, tmp_path / "parent", {"imgsz": 64})
+    out = tmp_path / "tuned"
+    train(tiny_config(data, out, weights=tmp_path / "parent", tasks=["state"], epochs=1,
+                      max_steps=2, lr=1e-3, freeze_bn=freeze, val_images=1))
+    start, tuned = parent.state_dict(), load_checkpoint(out / "last")[0].state_dict()
+    norms = {n for n, m in parent.named_modules() if isinstance(m, torch.nn.BatchNorm2d)}
+    in_norm = [k for k in start if k.rsplit(".", 1)[0] in norms
+               and k.rsplit(".", 1)[1] in ("weight", "bias", "running_mean", "running_var")]
+    assert len(in_norm) >= 4 * 10
+    changed = [k for k in in_norm if not torch.equal(start[k], tuned[k])]
+    assert (changed == []) if freeze else len(changed) > len(in_norm) // 2
+    convs = [k for k in start if k.endswith("conv.weight")]
+    assert any(not torch.equal(start[k], tuned[k]) for k in convs)
+
+
 def test_fine_tuning_at_another_size_predicts_at_its_own(data, tmp_path):
     parent = build_model(specs_from_folder(data, ["state"]))
     save_checkpoint(parent, tmp_path / "parent", {"imgsz": 64, "predict_imgsz": 96})
