@@ -1,10 +1,17 @@
 """Gated promotion: a retrained candidate replaces the active model only where it helps.
 
 The candidate and the active model are scored on the same frozen validation split. The
-candidate is promoted when no task's mask mAP50-95 falls by more than ``threshold`` (a
-fraction: 0.005 is half a point) and at least one task's rises. Tasks without masks
-(detect, pose) are compared by box mAP50-95. A task the active model lacks counts as
-rising from 0.
+candidate is promoted when its mask mAP50-95 rises on average over the tasks and no task
+falls by more than it may: ``threshold`` (a fraction: 0.005 is half a point), or, where the
+split is small, the noise of a split that size. Tasks without masks (detect, pose) are
+compared by box mAP50-95. A task the active model lacks counts as rising from 0.
+
+The noise: between two near-identical models, mAP50-95 on a split of n instances differs by
+about ``NOISE / sqrt(n)`` (ten points on 5 garments; 2.6 points on 57, from a fine-tune at
+lr 1e-8). A workspace's split is a fifth of its reviewed images, 8 to 11 piles after 24 to
+32 reviews: there the half-point rule kept out every candidate whose state score wobbled by
+a point, also those 1 to 8 points better on 16 held-out piles (``teelab bench loop``,
+README). A fall within the noise does not block; the average must still rise.
 
 A task is judged only where the validation split holds at least ``MIN_INSTANCES`` of its
 instances (three or four piles). A young workspace's split is a fifth of a few reviewed
@@ -18,11 +25,13 @@ more reviews. A task the active model lacks is judged on any number (it can only
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 DEFAULT_THRESHOLD = 0.005
 MIN_INSTANCES = 15
+NOISE = 0.2  # mAP50-95 difference x sqrt(instances) between near-identical models
 
 
 @dataclass(frozen=True)
@@ -94,21 +103,32 @@ def decide(candidate: dict, active: dict, tasks: Sequence[str],
     if not judged:
         return GateDecision(False, f"kept as candidate: the validation split is too small to "
                             f"judge (review more images){notes}", threshold, comparisons)
-    drops = [c for c in judged if c.delta < -threshold]
+    allowed = {c.task: allowed_fall(threshold, counts[c.task]) for c in judged}
+    drops = [c for c in judged if c.delta < -allowed[c.task]]
     if drops:
         worst = min(drops, key=lambda c: c.delta)
         kind = "mask" if worst.metric == "segm" else "box"
         return GateDecision(False, (
             f"kept as candidate: {worst.task} {kind} mAP50-95 fell {_points(-worst.delta)} "
             f"points ({_points(worst.active)} -> {_points(worst.candidate)}), more than the "
-            f"allowed {_points(threshold)}"), threshold, comparisons)
-    if not any(c.delta > 0 for c in judged):
-        return GateDecision(False, f"kept as candidate: no task improved on the validation "
-                            f"split{notes}", threshold, comparisons)
+            f"allowed {_points(allowed[worst.task])}"), threshold, comparisons)
+    mean = sum(c.delta for c in judged) / len(judged)
+    if mean <= 0:
+        return GateDecision(False, f"kept as candidate: no gain on average over the tasks on "
+                            f"the validation split ({'+' if mean >= 0 else ''}{_points(mean)} "
+                            f"points){notes}", threshold, comparisons)
     summary = ", ".join(f"{c.task} {'+' if c.delta >= 0 else ''}{_points(c.delta)}"
                         for c in judged)
     return GateDecision(True, f"promoted: mAP50-95 points {summary}{notes}", threshold,
                         comparisons)
+
+
+def allowed_fall(threshold: float, instances: int | None) -> float:
+    """The largest fall of a task's mAP50-95 that still promotes: ``threshold``, or the
+    noise of a split of ``instances`` where that is larger."""
+    if not instances:
+        return threshold
+    return max(threshold, NOISE / math.sqrt(instances))
 
 
 def _too_few(count: int | None) -> bool:

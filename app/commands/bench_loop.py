@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the model the loop starts from (default: the shipped one)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs per retrain run")
     p.add_argument("--batch", type=positive_int, default=8)
-    p.add_argument("--lr", type=float, default=None, help="retrain learning rate (train's default)")
+    p.add_argument("--lr", type=float, default=None, help="retrain learning rate (default: the workspace retrain setting)")
     p.add_argument("--tasks", type=comma_list, default=None,
                    help="tasks to review and train (default: DIR's labelled tasks the model has)")
     p.add_argument("--threads", type=positive_int, default=None)

@@ -19,6 +19,7 @@ from safetensors.torch import load_file
 
 from app import retrain
 from labeller import edits
+from labeller.promotion import allowed_fall
 from labeller.records import load_image
 from labeller.retrain import settings as retrain_settings
 from labeller.versions import active_model_version, get_model_version
@@ -112,8 +113,9 @@ def test_end_to_end_the_candidate_beats_the_start_and_is_promoted(retrained):
     # Scored again here, on the run's frozen val split: the candidate beats the start.
     data = run.folder(ws) / "data"
     start, candidate = scores(ws.models_dir / "v1", data), scores(ws.models_dir / "v2", data)
-    assert any(candidate[t] > start[t] for t in TASKS), (start, candidate)
-    assert all(candidate[t] >= start[t] - 0.005 for t in TASKS), (start, candidate)
+    assert sum(candidate[t] - start[t] for t in TASKS) > 0, (start, candidate)
+    allowed = {t: allowed_fall(0.005, v2.metrics["tasks"][t]["instances"]) for t in TASKS}
+    assert all(candidate[t] >= start[t] - allowed[t] for t in TASKS), (start, candidate, allowed)
     assert v2.metrics["tasks"]["state"]["segm"]["map"] == pytest.approx(candidate["state"])
     # Progress reached the row: epochs, steps, losses and an ETA.
     progress = run.progress

@@ -1,8 +1,16 @@
-"""The promotion gate: no task may fall by more than the threshold, one must rise."""
+"""The promotion gate: no task may fall by more than the threshold or its split's noise,
+and the mean over the tasks must rise."""
 
 import pytest
 
-from labeller.promotion import DEFAULT_THRESHOLD, MIN_INSTANCES, decide, task_score
+from labeller.promotion import (
+    DEFAULT_THRESHOLD,
+    MIN_INSTANCES,
+    NOISE,
+    allowed_fall,
+    decide,
+    task_score,
+)
 
 
 def metrics(images=10, **maps):
@@ -36,8 +44,9 @@ def test_a_drop_beyond_half_a_point_blocks(drop, promoted):
 
 def test_nothing_better_stays_candidate_and_threshold_is_settable():
     same = metrics(state=0.3)
-    assert decide(same, same, ["state"]).reason == \
-        "kept as candidate: no task improved on the validation split"
+    assert decide(same, same, ["state"]).reason == ("kept as candidate: no gain on average "
+                                                    "over the tasks on the validation split "
+                                                    "(+0.00 points)")
     worse = decide(metrics(state=0.5, layer=0.28), metrics(state=0.3, layer=0.30),
                    ["state", "layer"], threshold=0.03)
     assert worse.promote
@@ -85,6 +94,29 @@ def test_on_too_few_validation_instances_neither_a_fall_nor_a_rise_counts():
     up = decide(counted(MIN_INSTANCES, state=0.34, layer=0.49),
                 counted(MIN_INSTANCES, state=0.23, layer=0.45), ["state", "layer"])
     assert up.promote and up.reason == "promoted: mAP50-95 points state +11.00, layer +4.00"
+
+
+def test_a_fall_within_a_small_splits_noise_does_not_block_but_the_mean_must_rise():
+    # 40 instances (eight piles): two near-identical models differ by about 3 points there.
+    assert allowed_fall(DEFAULT_THRESHOLD, 40) == pytest.approx(NOISE / 40 ** 0.5)
+    assert allowed_fall(DEFAULT_THRESHOLD, 10_000) == DEFAULT_THRESHOLD
+    assert allowed_fall(DEFAULT_THRESHOLD, None) == DEFAULT_THRESHOLD
+    wobble = decide(counted(40, state=0.28, layer=0.35), counted(40, state=0.30, layer=0.30),
+                    ["state", "layer"])
+    assert wobble.promote, wobble.reason
+    assert wobble.reason == "promoted: mAP50-95 points state -2.00, layer +5.00"
+    no_gain = decide(counted(40, state=0.28, layer=0.31), counted(40, state=0.30, layer=0.30),
+                     ["state", "layer"])
+    assert not no_gain.promote and "no gain on average" in no_gain.reason
+    beyond = decide(counted(40, state=0.26, layer=0.40), counted(40, state=0.30, layer=0.30),
+                    ["state", "layer"])
+    assert not beyond.promote
+    assert "state mask mAP50-95 fell 4.00 points (30.00 -> 26.00), more than the allowed " \
+        "3.16" in beyond.reason
+    # On a large split the half-point rule holds as before.
+    big = decide(counted(10_000, state=0.294, layer=0.40),
+                 counted(10_000, state=0.30, layer=0.30), ["state", "layer"])
+    assert not big.promote and "more than the allowed 0.50" in big.reason
 
 
 def test_a_judged_task_decides_beside_one_with_too_few_instances():
