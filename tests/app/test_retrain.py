@@ -144,7 +144,13 @@ def test_a_regressing_candidate_is_not_promoted(retrained, tmp_path):
     assert done.status == "finished", done.error
     v3 = get_model_version(ws, done.result_version)
     assert v3.status == "candidate" and active_model_version(ws).name == "v2"
-    assert "fell" in v3.meta["reason"] and "more than the allowed 0.50" in v3.meta["reason"]
+    # The weak start scores a few points, so lr 10 takes off only a few: either a task fell
+    # beyond what the split can resolve, or the mean over the tasks went down.
+    deltas = [entry["delta"] for entry in v3.meta["gate"]["tasks"].values()]
+    assert sum(deltas) < 0, v3.meta["gate"]
+    reason = v3.meta["reason"]
+    assert ("fell" in reason and "more than the allowed" in reason) or \
+        reason.startswith("kept as candidate: no gain on average"), reason
     assert done.progress["promoted"] is False and done.progress["preannotated"] == 0
     listing = run_teelab("models", "list", "--workspace", ws.path)
     assert listing.returncode == 0 and v3.meta["reason"] in listing.stdout
