@@ -3,7 +3,7 @@
 #
 # Test modules run side by side in TEELAB_TEST_WORKERS processes (default: the CPU count, at
 # most 4): nearly every test trains or serves on one thread, so on 2 cores two workers take
-# the suite from 24 minutes to 18 (pytest, 2-vCPU VM). A module's tests stay in one worker (loadscope),
+# the suite from 24 minutes to 16-18 (pytest, 2-vCPU VM). A module's tests stay in one worker (loadscope),
 # so its module fixtures (a trained model, a server) are built once. 1: no workers.
 set -u
 python="${1:-python}"
