@@ -56,21 +56,44 @@ def load_settings(ws: Workspace) -> RetrainSettings:
         stored = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError:
         raise TeelabError(f"{path}: malformed JSON") from None
+    if not isinstance(stored, dict):
+        raise TeelabError(f"{path}: expected a JSON object of settings")
     known = {f.name for f in fields(RetrainSettings)}
     unknown = sorted(set(stored) - known)
     if unknown:
         raise TeelabError(f"{path}: unknown setting {', '.join(unknown)} "
                           f"(known: {', '.join(sorted(known))})")
-    return RetrainSettings(**stored)
+    settings = RetrainSettings(**stored)
+    problem = settings_problem(settings)
+    if problem:
+        raise TeelabError(f"{path}: {problem}")
+    return settings
+
+
+def settings_problem(settings: RetrainSettings) -> str | None:
+    """What is wrong with ``settings`` (read from a file anyone may edit), or None."""
+    numbers = {"every_reviews": settings.every_reviews, "lr": settings.lr,
+               "min_interval_min": settings.min_interval_min, "threshold": settings.threshold}
+    for name, value in numbers.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"{name} must be a number, got {value!r}"
+    if settings.every_reviews < 1 or settings.min_interval_min < 0:
+        return "every_reviews must be at least 1 and min_interval_min at least 0"
+    if not settings.lr > 0:
+        return f"lr must be positive, got {settings.lr!r}"
+    if settings.optimizer not in ("adamw", "sgd"):
+        return f"optimizer is adamw or sgd, got {settings.optimizer!r}"
+    if not isinstance(settings.freeze_bn, bool):
+        return f"freeze_bn is true or false, got {settings.freeze_bn!r}"
+    if not 0 <= settings.threshold < 1:
+        return f"threshold is a fraction in 0..1, got {settings.threshold}"
+    return None
 
 
 def save_settings(ws: Workspace, settings: RetrainSettings) -> None:
-    if settings.every_reviews < 1 or settings.min_interval_min < 0:
-        raise TeelabError("every_reviews must be at least 1 and min_interval_min at least 0")
-    if settings.optimizer not in ("adamw", "sgd"):
-        raise TeelabError(f"optimizer is adamw or sgd, got {settings.optimizer!r}")
-    if not 0 <= settings.threshold < 1:
-        raise TeelabError(f"threshold is a fraction in 0..1, got {settings.threshold}")
+    problem = settings_problem(settings)
+    if problem:
+        raise TeelabError(problem)
     write_json_atomic(ws.path / SETTINGS_FILE, asdict(settings))
 
 

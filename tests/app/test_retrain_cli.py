@@ -78,6 +78,16 @@ def test_models_schedule_sets_and_shows_the_workspace_settings(capsys, ws):
     (ws.path / "retrain.json").write_text('{"every": 3}')
     code, _, err = teelab_here(capsys, "models", "schedule", "--workspace", ws.path)
     assert code == 2 and "unknown setting every" in err
+    # The file is anyone's to edit: a wrong value is one line, not a run that breaks later.
+    for stored, problem in [('{"freeze_bn": "no"}', "freeze_bn is true or false, got 'no'"),
+                            ('{"optimizer": "adam"}', "optimizer is adamw or sgd"),
+                            ('{"lr": "fast"}', "lr must be a number, got 'fast'"),
+                            ('{"lr": 0}', "lr must be positive"),
+                            ('[1, 2]', "expected a JSON object of settings")]:
+        (ws.path / "retrain.json").write_text(stored)
+        code, _, err = teelab_here(capsys, "models", "schedule", "--workspace", ws.path)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and problem in lines[0], (stored, err)
 
 
 def test_the_launcher_needs_an_active_model_and_names_a_busy_run(ws):
