@@ -216,7 +216,10 @@ def test_the_schedule_triggers_once_after_n_reviews_and_not_again_inside_m_minut
     assert retrain.schedule_tick(ws) is None  # busy
     assert wait_for(ws, first.id).status == "finished"
 
-    retrain_settings.save_settings(ws, settings(every_reviews=3, min_interval_min=30, preannotate=False))
+    # Long enough (50 epochs) that the cancel below lands while it trains: a one-epoch run
+    # could finish between the poll that saw it running and the signal (CI, 2026-12-21).
+    retrain_settings.save_settings(ws, settings(every_reviews=3, min_interval_min=30, preannotate=False,
+                                                epochs=50))
     review(3)
     now = first.created_at
     assert retrain.schedule_tick(ws, now=now + timedelta(minutes=10)) is None
@@ -226,7 +229,8 @@ def test_the_schedule_triggers_once_after_n_reviews_and_not_again_inside_m_minut
     second = retrain.schedule_tick(ws, now=now + timedelta(minutes=31))
     assert second is not None and second.id == first.id + 1
     # Stop it: a cancelled run is failed with its reason, and the active model stays.
-    wait_for(ws, second.id, until=lambda r: r.status == "running" or not r.is_open)
+    started = wait_for(ws, second.id, until=lambda r: r.status == "running" or not r.is_open)
+    assert started.is_open, started.error
     assert retrain.cancel_run(ws) is not None
     cancelled = wait_for(ws, second.id, timeout=300)
     assert cancelled.status == "failed" and "cancelled" in cancelled.error
