@@ -27,6 +27,7 @@ from model.data.datasets import MultiTaskDataset, PartsCropDataset, make_loader
 from model.eval.evaluate import evaluate_model
 from model.net.build import build_model
 from model.net.multitask import MultiTaskModel
+from model.net.tasks import TaskSpec
 from model.predictor import Predictor
 from model.train.distributed import Rank
 from model.train.frozen_norm import freeze_norm_weights
@@ -61,25 +62,32 @@ class TrainingSetup:
     loader: DataLoader
     sampler: DistributedSampler | None
     parent: str | None
-    tasks: list[str]  # the tasks this run trains and validates
+    tasks: list[str]  # the tasks this run trains
     # Channels-last on a single CPU process: oneDNN's convolutions, forward and backward,
     # were 6-9 % faster in that layout (CPU time of a 3-task step at 256 px batch 4 and
     # 320 px batch 8). Weights are saved contiguous whatever the layout.
     memory_format: torch.memory_format = torch.contiguous_format
     inherited: dict = field(default_factory=dict)  # JSON keys kept from the starting checkpoint
+    scored: list[str] = field(default_factory=list)  # the tasks validated: those --data labels
 
     @classmethod
     def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
         """``train_folder`` (default: ``config.data``) gives the training split; validation is
         always ``config.data``'s ``val`` split."""
         present = check_dataset_folder(config.data)
-        wanted = config.tasks or present
-        missing = [t for t in wanted if t not in present]
+        # A fresh mix may label tasks that --data does not (real photos have no parts): those
+        # train from the mix and are validated only where --data labels them.
+        mixed = [t for t in check_dataset_folder(train_folder) if t not in present] if train_folder else []
+        wanted = config.tasks or present + mixed
+        missing = [t for t in wanted if t not in present + mixed]
         if missing:
             raise TeelabError(f"{config.data}: no task file for {', '.join(missing)} "
-                              f"(found: {', '.join(present)})")
+                              f"(found: {', '.join(present + mixed)})")
         torch.manual_seed(config.seed)
-        model, parent, inherited = _initial_model(config, wanted)
+        folder_specs = {s.name: s for s in specs_from_folder(config.data, [t for t in wanted if t in present])}
+        if mixed:
+            folder_specs.update({s.name: s for s in specs_from_folder(train_folder, [t for t in wanted if t in mixed])})
+        model, parent, inherited = _initial_model(config, wanted, folder_specs)
         if config.freeze_bn:
             freeze_norm_weights(model)
         specs = [model.specs[name] for name in wanted]
@@ -106,7 +114,7 @@ class TrainingSetup:
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
         return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
-                   memory_format, inherited)
+                   memory_format, inherited, [t for t in wanted if t in present])
 
     def use_training_folder(self, folder: Path) -> None:
         """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
@@ -145,7 +153,7 @@ class TrainingSetup:
     def validate(self, model: MultiTaskModel, max_images: int | None = None) -> dict:
         """Mask and box mAP of ``model`` on the val split (zeros when there is none);
         ``max_images`` keeps the per-epoch check cheap (see :func:`score_model`)."""
-        return score_model(model, self.tasks, self.config.data, self.config.imgsz, str(self.device),
+        return score_model(model, self.scored, self.config.data, self.config.imgsz, str(self.device),
                            max_images=max_images)
 
     def save(self, model: MultiTaskModel, path: Path, metrics: dict, epoch: int,
@@ -176,11 +184,13 @@ def score_model(model: MultiTaskModel, tasks: list[str], data: Path, imgsz: int,
                           tasks=tasks, max_images=max_images)
 
 
-def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None, dict]:
+def _initial_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
+                   ) -> tuple[MultiTaskModel, str | None, dict]:
     """A fresh model for the data's tasks, or the ``--weights`` one (gaining missing tasks),
     with the heads of ``config.task_heads``, then the tasks of each ``config.shared_geometry``
-    group merged into one branch; ``--resume`` keeps the run's own heads and branches."""
-    model, parent, inherited = _starting_model(config, wanted)
+    group merged into one branch; ``--resume`` keeps the run's own heads and branches.
+    ``folder_specs``: each wanted task's spec as its task file gives it."""
+    model, parent, inherited = _starting_model(config, wanted, folder_specs)
     if not config.resume:
         for task, variant in config.task_heads.items():
             if task not in wanted:
@@ -192,10 +202,10 @@ def _initial_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | Non
     return model, parent, inherited
 
 
-def _starting_model(config, wanted: list[str]) -> tuple[MultiTaskModel, str | None, dict]:
+def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
+                    ) -> tuple[MultiTaskModel, str | None, dict]:
     """The model a run starts from, its parent's path, and what the run's checkpoints keep
     of the starting checkpoint's JSON (:func:`~model.checkpoint.carried_inference_size`)."""
-    folder_specs = {s.name: s for s in specs_from_folder(config.data, wanted)}
     if config.resume:
         last = Path(config.out) / "last"
         if not checkpoint_paths(last)[1].exists():

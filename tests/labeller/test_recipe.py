@@ -88,6 +88,8 @@ def test_fresh_scenes_give_each_epoch_its_own_mix(mix_file, tmp_path):
 def test_train_fresh_trains_each_epoch_on_new_scenes_and_validates_on_data(mix_file, tmp_path):
     val = tmp_path / "val"
     assert run_teelab("synth", str(val), "--n", "6", "--imgsz", "64", "--scenes", "single").returncode == 0
+    # As with real photos, --data labels no parts; the mix does, so parts train from the mix.
+    (val / "parts.json").unlink()
     result = run_teelab("train", "--data", "val", "--fresh", str(mix_file), "--imgsz", "64", "--epochs", "2",
                         "--batch", "4", "--workers", "0", "--threads", "1", "--augment", "off",
                         "--no-parts-crops", "--val-images", "0", "--out", "run", cwd=tmp_path,
@@ -95,10 +97,13 @@ def test_train_fresh_trains_each_epoch_on_new_scenes_and_validates_on_data(mix_f
     assert result.returncode == 0, result.stderr[-2000:]
     rows = [json.loads(line) for line in (tmp_path / "run/metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and all("val" in r for r in rows)
+    assert all(sorted(r["val"]) == ["layer", "state"] for r in rows)  # parts: nothing to score
+    assert all(r["loss"]["parts"]["seg"] > 0 and r["loss"]["parts"]["cls"] > 0 for r in rows)
     meta = json.loads((tmp_path / "run/best.json").read_text())
     # Each epoch trains on the 7 fresh scenes beside --data's own train images.
     fixed = sum(image_split(img) == "train" for img in json.loads((val / "state.json").read_text())["images"])
     last = json.loads((tmp_path / "run/last.json").read_text())
     assert last["run"]["steps"] == 2 * ((7 + fixed) // 4)
     assert meta["train"]["fresh"] == str(mix_file)
+    assert meta["data"]["tasks"] == ["layer", "state", "parts"]
     assert (tmp_path / "run/fresh/even/state.json").is_file() and (tmp_path / "run/fresh/odd/state.json").is_file()
