@@ -15,8 +15,12 @@ from labeller.grasp_profile import AXIS_TOP_STEP
 AXIS_END_BAND = 0.2
 # The collar's centre lies this share of the way from the bottom half's centre to the top
 # half's, beyond the top half's centre (flat shirt: halves' centres at 0.24 and 0.75 of
-# the body length, the collar's at about 0.05).
-HALVES_STEP = 0.37
+# the body length, the collar's at about 0.05, so 0.37; a point past the neckline settles
+# back onto the cloth). A strip's halves lie closer together: on the true halves of a
+# tuning set (`teelab synth /tmp/g2 --n 100 --seed 19 --imgsz 320`, collars left out),
+# 0.37 put 23 % of strips' points within PCK's 5 %, 0.45-0.6 put 91-95 % and flat shirts
+# stayed at 96 % from 0.37 to 0.7; 0.5 is the middle of that plateau.
+HALVES_STEP = 0.5
 
 
 def pixels(region: np.ndarray) -> np.ndarray:
