@@ -5,7 +5,7 @@ A grasp profile (``static/schema/grasp-tshirt.json``; a workspace may hold its o
 layer and state) and where to take hold: a part's centre (``centre``), its innermost
 point (``peak``), the ends of its instances (``ends``: one per sleeve) or its two far
 corners (``far-corners``). Where that part is missing or scored under
-``min_part_score``, the action's ``fallback`` reads the garment's mask instead
+``min_part_score`` (the profile's, or the rule's own), the rule's ``fallback`` reads the garment's mask instead
 (``axis-top``, ``peak``, ``extremes``, ``far-corners``; ``halves-top`` first tries the
 top and bottom halves, the model's surest parts, and then ``axis-top``) and the
 proposal's ``rule`` says so.
@@ -166,7 +166,7 @@ def _fallback(rule: Rule, frame: _Frame, found: list[np.ndarray], garment: Garme
     """(points, parts used, what they came from) of a rule's fallback."""
     region, fallback = frame.region, rule.fallback
     if fallback == "halves-top":
-        halves = [_best_part(garment, n, frame, profile.min_part_score) for n in ("top-half", "bottom-half")]
+        halves = [_best_part(garment, n, frame, profile.part_floor(rule)) for n in ("top-half", "bottom-half")]
         if all(halves):
             (top, top_mask), (bottom, bottom_mask) = halves
             return [geo.beyond(top_mask, bottom_mask)], [top, bottom], "halves-top of top-half and bottom-half"
@@ -189,7 +189,8 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     wanted = sorted((p for p in garment.parts if p.name == rule.part), key=lambda p: -p.score)
     cut = [(p, frame.cut(p.mask)) for p in wanted]
     seen = [(p, m) for p, m in cut if np.count_nonzero(m) >= MIN_PIXELS]
-    usable = [(p, m) for p, m in seen if p.score >= profile.min_part_score]
+    floor = profile.part_floor(rule)
+    usable = [(p, m) for p, m in seen if p.score >= floor]
     base = garment.score * garment.layer_score
     prefix = f"{action.name}: {garment.state}"
     points = _take(rule.take, frame, [m for _, m in usable]) if usable else None
@@ -203,7 +204,7 @@ def _propose_one(garment: Garment, region: np.ndarray, rule: Rule, action: Actio
     if usable:
         why = f"{len(usable)} {rule.part} seen, {rule.take} needs {TAKES[rule.take]}"
     elif seen:
-        why = f"{rule.part} score {seen[0][0].score:.2f} < {profile.min_part_score:g}"
+        why = f"{rule.part} score {seen[0][0].score:.2f} < {floor:g}"
     else:
         why = f"no visible {rule.part}"
     found = [m for _, m in usable] if rule.fallback == "extremes" else []

@@ -29,6 +29,9 @@ class Rule:
     fallback: str
     # axis-top: the share of the mask's length it steps in from the shoulder end.
     step: float = AXIS_TOP_STEP
+    # The part score this rule trusts; None: the profile's ``min_part_score``. A sleeve's
+    # ends from an unsure sleeve can beat the mask's extremes where a collar cannot.
+    min_part_score: float | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,10 @@ class GraspProfile:
     # on top (the layer head says "top" for many covered garments, at low scores).
     min_layer_score: float = 0.0
 
+    def part_floor(self, rule: Rule) -> float:
+        """The least part score ``rule`` builds a point from."""
+        return self.min_part_score if rule.min_part_score is None else rule.min_part_score
+
     def action(self, name: str) -> Action:
         for action in self.actions:
             if action.name == name:
@@ -66,13 +73,16 @@ class GraspProfile:
 
 def _rule(data: dict, where: str) -> Rule:
     try:
+        floor = data.get("min_part_score")
         rule = Rule(tuple(data["states"]), str(data["part"]), str(data["take"]), str(data["fallback"]),
-                    float(data.get("step", AXIS_TOP_STEP)))
+                    float(data.get("step", AXIS_TOP_STEP)), None if floor is None else float(floor))
     except (KeyError, TypeError, ValueError) as exc:
-        raise TeelabError(f"{where}: a rule needs states, part, take and fallback, and a step is a "
-                          f"number ({exc})") from None
+        raise TeelabError(f"{where}: a rule needs states, part, take and fallback, and a step or "
+                          f"min_part_score is a number ({exc})") from None
     if not 0.0 <= rule.step < 0.5:
         raise TeelabError(f"{where}: step {rule.step:g} is not a share of the garment's length in 0..0.5")
+    if rule.min_part_score is not None and not 0.0 <= rule.min_part_score <= 1.0:
+        raise TeelabError(f"{where}: min_part_score {rule.min_part_score:g} is not a score in 0..1")
     if rule.take not in TAKES:
         raise TeelabError(f"{where}: take {rule.take!r} is not one of {', '.join(TAKES)}")
     if rule.fallback not in FALLBACKS:

@@ -221,3 +221,28 @@ def test_axis_top_steps_in_by_the_rules_step(tmp_path):
     (tmp_path / "p.json").write_text(json.dumps(data))
     with pytest.raises(TeelabError, match="step 0.7 is not a share"):
         load_profile(tmp_path / "p.json")
+
+
+def test_a_rules_own_min_part_score_overrides_the_profiles(tmp_path):
+    shirt = flat_shirt()
+    for part in shirt.parts:
+        if part.name == "sleeve":
+            part.score = 0.1  # under the profile's 0.25
+    data = json.loads(grasp.PROFILE_FILE.read_text())
+    spread = next(a for a in data["actions"] if a["name"] == "spread")
+    (proposal,) = propose([shirt], load_profile(), "spread")
+    assert proposal.fallback and "sleeve score 0.10 < 0.25" in proposal.rule
+    spread["rules"][0]["min_part_score"] = 0.05
+    (tmp_path / "p.json").write_text(json.dumps(data))
+    profile = load_profile(tmp_path / "p.json")
+    (proposal,) = propose([shirt], profile, "spread")
+    assert proposal.rule == "spread: flat, ends of sleeve" and not proposal.fallback
+    assert proposal.score == pytest.approx(0.95 * 0.9 * 0.1 * 0.1)
+    # The other actions keep the profile's floor.
+    shirt.parts[0].score = 0.1
+    (pick,) = propose([shirt], profile, "pick-top")
+    assert pick.fallback and "collar score 0.10 < 0.25" in pick.rule
+    spread["rules"][0]["min_part_score"] = 1.5
+    (tmp_path / "p.json").write_text(json.dumps(data))
+    with pytest.raises(TeelabError, match="min_part_score 1.5 is not a score"):
+        load_profile(tmp_path / "p.json")
