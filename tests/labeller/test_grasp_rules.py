@@ -230,14 +230,17 @@ def test_a_rules_own_min_part_score_overrides_the_profiles(tmp_path):
             part.score = 0.1  # under the profile's 0.25
     data = json.loads(grasp.PROFILE_FILE.read_text())
     spread = next(a for a in data["actions"] if a["name"] == "spread")
-    (proposal,) = propose([shirt], load_profile(), "spread")
+    spread["rules"][0].pop("min_part_score", None)  # the profile's 0.25
+    (tmp_path / "p.json").write_text(json.dumps(data))
+    (proposal,) = propose([shirt], load_profile(tmp_path / "p.json"), "spread")
     assert proposal.fallback and "sleeve score 0.10 < 0.25" in proposal.rule
-    spread["rules"][0]["min_part_score"] = 0.05
+    spread["rules"][0]["min_part_score"] = 0.05  # as shipped
     (tmp_path / "p.json").write_text(json.dumps(data))
     profile = load_profile(tmp_path / "p.json")
     (proposal,) = propose([shirt], profile, "spread")
     assert proposal.rule == "spread: flat, ends of sleeve" and not proposal.fallback
     assert proposal.score == pytest.approx(0.95 * 0.9 * 0.1 * 0.1)
+    assert propose([shirt], PROFILE, "spread") == [proposal]
     # The other actions keep the profile's floor.
     shirt.parts[0].score = 0.1
     (pick,) = propose([shirt], profile, "pick-top")
