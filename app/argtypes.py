@@ -77,6 +77,21 @@ def task_heads(text: str) -> dict[str, str]:
     return heads
 
 
+def task_weights(text: str) -> dict[str, float]:
+    """``parts=0.3,layer=1`` -> ``{"parts": 0.3, "layer": 1.0}`` (each a number >= 0)."""
+    weights = {}
+    for item in comma_list(text):
+        task, _, value = item.partition("=")
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = -1.0
+        if not task.strip() or not weight >= 0.0 or weight == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be TASK=WEIGHT with WEIGHT a number >= 0, got {item!r}")
+        weights[task.strip()] = weight
+    return weights
+
+
 def port(text: str) -> int:
     value = _int(text)
     if not 0 <= value <= 65535:

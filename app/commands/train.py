@@ -18,6 +18,7 @@ from app.argtypes import (
     positive_float,
     positive_int,
     task_heads,
+    task_weights,
 )
 from app.console import data_warnings_on_stderr
 from app.retrain_args import add_workspace_arguments
@@ -41,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-heads", type=task_heads, default={}, metavar="TASK=HEAD,...",
                    help="per-task head variants, e.g. layer=yolov8,parts=yolov8; with "
                         "--weights the task keeps its neck and whatever head weights fit")
+    p.add_argument("--task-weights", type=task_weights, default={}, metavar="TASK=WEIGHT,...",
+                   help="per-task loss multipliers (default 1 each), e.g. parts=0.3: how much "
+                   "a task pulls on the shared backbone")
     p.add_argument("--shared-geometry", type=comma_list, action="append", default=[],
                    metavar="TASK,TASK", help="these segment tasks (e.g. state,layer) share one "
                    "instance branch (neck, boxes, masks) and keep their own class outputs; "

@@ -230,3 +230,22 @@ def test_ddp_two_ranks_keep_equal_weights(data, tmp_path):
            if k.startswith("model/")}
     model.load_state_dict(raw)
     assert parameter_digest(model) == run["rank_digests"][0]
+
+
+def test_task_weights_from_the_command_line_weigh_the_run_and_bad_ones_are_one_line(data, tmp_path, capsys):
+    out = tmp_path / "run"
+    code, _, err = teelab_here(capsys, "train", "--data", str(data), "--out", str(out), "--imgsz", "64",
+                               "--tasks", "state,layer", "--task-weights", "layer=0.25,state=2",
+                               "--epochs", "1", "--max-steps", "1", "--batch", "2", "--workers", "0",
+                               "--threads", "1", "--no-parts-crops", "--val-images", "1")
+    assert code == 0, err
+    assert load_checkpoint(out / "last")[1]["train"]["task_weights"] == {"layer": 0.25, "state": 2.0}
+    for bad, fragment in (("layer=-1", "must be TASK=WEIGHT"), ("layer=lots", "must be TASK=WEIGHT"),
+                          ("sleeves=1", "loss weights name unknown tasks: sleeves")):
+        code, _, err = teelab_here(capsys, "train", "--data", str(data), "--out", str(tmp_path / bad),
+                                   "--imgsz", "64", "--tasks", "state,layer", "--task-weights", bad,
+                                   "--epochs", "1", "--workers", "0")
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("teelab: error:"), lines
+        assert fragment in lines[0]
+        assert not (tmp_path / bad / "last.json").exists()
