@@ -110,7 +110,9 @@ def test_clicks_stay_responsive_while_a_run_trains(request, retrain_server):
         record, targets = _open_targets(page, server, store, users[first])
         ui.open_folder(page, "Model")
         ui.button(page, "Retrain now").click()
-        ui.wait_text(page, r"Retrain run \d+ started")
+        # The launch message, not a click, so not timed: under CI's load (two workers beside
+        # test_learning) it once took longer than the 30 s default (2026-12-21).
+        ui.wait_text(page, r"Retrain run \d+ started", timeout_ms=120_000)
         before = wait_training(store.ws)
         cpu_before = cpu_seconds(before.pid)
         load = os.getloadavg()
