@@ -68,6 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep BatchNorm's statistics and weights from the start weights "
                         "(default: on for --workspace --from-active, from the workspace's "
                         "retrain settings; off otherwise)")
+    p.add_argument("--freeze-backbone", action="store_true",
+                   help="keep the --weights backbone as it is and train only the --tasks' "
+                        "own necks and heads (the other tasks stay bit for bit)")
     p.add_argument("--fresh", type=Path, metavar="RECIPE",
                    help="train on a fresh synthetic mix every epoch (a JSON recipe, see "
                         "docs/readme-train.md); --data then gives only the fixed val split")

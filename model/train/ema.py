@@ -13,11 +13,14 @@ class ModelEMA:
     """Keeps ``ema = d * ema + (1 - d) * weights`` with a decay that ramps up from 0.
 
     The ramp ``d = decay * (1 - exp(-updates / tau))`` lets the average follow the fast
-    early changes instead of dragging the random initialisation along.
+    early changes instead of dragging the random initialisation along. Entries whose
+    names start with one of ``fixed`` (layers the run does not train) are copied, not
+    averaged, so that they stay bit for bit what they were.
     """
 
     def __init__(self, model: nn.Module, decay: float = 0.9999, tau: float = 2000.0,
-                 updates: int = 0) -> None:
+                 updates: int = 0, fixed: tuple[str, ...] = ()) -> None:
+        self.fixed = tuple(fixed)
         self.module = copy.deepcopy(_unwrap(model)).eval()
         for parameter in self.module.parameters():
             parameter.requires_grad_(False)
@@ -32,7 +35,7 @@ class ModelEMA:
         d = self.current_decay()
         source = _unwrap(model).state_dict()
         for name, value in self.module.state_dict().items():
-            if value.dtype.is_floating_point:
+            if value.dtype.is_floating_point and not name.startswith(self.fixed):
                 value.mul_(d).add_(source[name].detach(), alpha=1 - d)
             else:
                 value.copy_(source[name])

@@ -83,6 +83,9 @@ class TrainConfig:
     max_steps: int | None = None  # stop early after this many optimiser steps (tests, DDP check)
     fresh: str | None = None  # the recipe of a fresh synthetic mix every epoch (recorded only)
     freeze_bn: bool = False  # BatchNorm keeps the start weights' statistics (model/train/frozen_norm.py)
+    # The backbone keeps the start weights and statistics: only the trained tasks' own
+    # branches learn, so one task can be trained on without moving the others' features.
+    freeze_backbone: bool = False
 
     @property
     def base_lr(self) -> float:
@@ -219,7 +222,8 @@ class _Run:
         self.out = Path(config.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.optimizer = make_optimizer(setup.model, config)
-        self.ema = ModelEMA(setup.model, tau=max(100.0, len(setup.loader) * 2.0))
+        self.ema = ModelEMA(setup.model, tau=max(100.0, len(setup.loader) * 2.0),
+                            fixed=setup.fixed_prefixes)
         self.steps_per_epoch = len(setup.loader)
         self.total_steps = self.steps_per_epoch * config.epochs
         self.warmup = min(round(config.warmup_epochs * self.steps_per_epoch), self.total_steps // 2)
@@ -287,6 +291,8 @@ class _Run:
         setup.model.train()
         if config.freeze_bn:
             keep_norm_statistics(setup.model)
+        if config.freeze_backbone:
+            setup.core.backbone.eval()
         sums: dict[str, dict[str, float]] = {}
         steps, stop, lr = 0, False, 0.0
         bar = tqdm(setup.loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch",
@@ -313,7 +319,7 @@ class _Run:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         with torch.autocast(self.setup.device.type, enabled=self.use_amp):
-            outputs = self.setup.model(batch["images"])
+            outputs = self.setup.model(batch["images"], tasks=self.setup.tasks)
         total, parts = self.setup.loss(outputs, batch)
         loss_value = float(total.detach())
         if not math.isfinite(loss_value):

@@ -69,6 +69,8 @@ class TrainingSetup:
     memory_format: torch.memory_format = torch.contiguous_format
     inherited: dict = field(default_factory=dict)  # JSON keys kept from the starting checkpoint
     scored: list[str] = field(default_factory=list)  # the tasks validated: those --data labels
+    # State-dict prefixes of the layers this run leaves as they start (the EMA copies them)
+    fixed_prefixes: tuple[str, ...] = ()
 
     @classmethod
     def open(cls, config, device: torch.device, rank: Rank, train_folder: Path | None = None) -> TrainingSetup:
@@ -90,6 +92,7 @@ class TrainingSetup:
         model, parent, inherited = _initial_model(config, wanted, folder_specs)
         if config.freeze_bn:
             freeze_norm_weights(model)
+        fixed = _fixed_prefixes(config, model, wanted)
         specs = [model.specs[name] for name in wanted]
         train_set = (_training_set(config, specs, config.data) if train_folder is None
                      else _fresh_and_fixed(config, specs, train_folder))
@@ -114,7 +117,7 @@ class TrainingSetup:
                 find_unused_parameters=True)
         loss = MultiTaskLoss(model, weights=config.task_weights or None)
         return cls(config, device, rank, trained, model, loss, loader, sampler, parent, list(wanted),
-                   memory_format, inherited, [t for t in wanted if t in present])
+                   memory_format, inherited, [t for t in wanted if t in present], fixed)
 
     def use_training_folder(self, folder: Path) -> None:
         """Trains on ``folder``'s train split (a fresh mix each epoch) beside ``--data``'s own
@@ -200,6 +203,21 @@ def _initial_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
         for group in config.shared_geometry:
             share_geometry(model, list(group))
     return model, parent, inherited
+
+
+def _fixed_prefixes(config, model: MultiTaskModel, wanted: list[str]) -> tuple[str, ...]:
+    """The backbone (with ``freeze_backbone``, its weights frozen here) and the branches
+    of tasks this run does not train: their weights never move."""
+    trained = {model.branch_name(task) for task in wanted}
+    fixed = [f"tasks.{name}." for name in model.tasks if name not in trained]
+    if config.freeze_backbone:
+        if config.weights is None and not config.resume:
+            raise TeelabError("--freeze-backbone needs --weights: a backbone that never "
+                              "trains must start from a trained one")
+        for parameter in model.backbone.parameters():
+            parameter.requires_grad_(False)
+        fixed.insert(0, "backbone.")
+    return tuple(fixed)
 
 
 def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]

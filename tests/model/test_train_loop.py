@@ -249,3 +249,30 @@ def test_task_weights_from_the_command_line_weigh_the_run_and_bad_ones_are_one_l
         assert code == 2 and len(lines) == 1 and lines[0].startswith("teelab: error:"), lines
         assert fragment in lines[0]
         assert not (tmp_path / bad / "last.json").exists()
+
+
+def test_freeze_backbone_trains_only_the_named_tasks_branch(data, tmp_path, capsys):
+    parent = build_model(specs_from_folder(data, list(TASKS)))
+    save_checkpoint(parent, tmp_path / "parent", {"imgsz": 64})
+    out = tmp_path / "parts-only"
+    code, _, err = teelab_here(capsys, "train", "--data", str(data), "--out", str(out), "--imgsz", "64",
+                               "--weights", str(tmp_path / "parent"), "--tasks", "parts",
+                               "--freeze-backbone", "--epochs", "1", "--max-steps", "2", "--batch", "4",
+                               "--workers", "0", "--threads", "1", "--no-parts-crops",
+                               "--val-images", "1", "--lr", "1e-3")
+    assert code == 0, err
+    start, tuned = parent.state_dict(), load_checkpoint(out / "last")[0].state_dict()
+    assert set(start) == set(tuned)
+    changed = {k for k in start if not torch.equal(start[k], tuned[k])}
+    assert changed and all(k.startswith("tasks.parts.") for k in changed), sorted(changed)[:5]
+    assert not any(k.startswith(("backbone.", "tasks.state.", "tasks.layer.")) for k in changed)
+    parts_weights = [k for k in start if k.startswith("tasks.parts.") and k.endswith("conv.weight")]
+    assert sum(k in changed for k in parts_weights) > len(parts_weights) // 2
+
+
+def test_freeze_backbone_without_weights_is_one_line(data, tmp_path, capsys):
+    code, _, err = teelab_here(capsys, "train", "--data", str(data), "--out", str(tmp_path / "run"),
+                               "--imgsz", "64", "--freeze-backbone", "--epochs", "1", "--workers", "0")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "--freeze-backbone needs --weights" in lines[0], lines
+    assert not (tmp_path / "run" / "last.json").exists()
