@@ -2,6 +2,7 @@
 prediction arguments that ``predict``, ``eval`` and ``predict --grasp`` share."""
 
 import argparse
+from pathlib import Path
 
 from common.errors import TeelabError
 
@@ -90,6 +91,14 @@ def task_weights(text: str) -> dict[str, float]:
             raise argparse.ArgumentTypeError(f"must be TASK=WEIGHT with WEIGHT a number >= 0, got {item!r}")
         weights[task.strip()] = weight
     return weights
+
+
+def task_source(text: str) -> tuple[str, Path]:
+    """``parts=runs/parts/last`` -> ``("parts", Path("runs/parts/last"))``."""
+    task, _, path = text.partition("=")
+    if not task.strip() or not path.strip():
+        raise argparse.ArgumentTypeError(f"must be TASK=CKPT, got {text!r}")
+    return task.strip(), Path(path.strip())
 
 
 def port(text: str) -> int:

@@ -55,6 +55,30 @@ def compose(single_task_checkpoints: list[Source], backbone_from: Source) -> Mul
     return MultiTaskModel(copy.deepcopy(base.backbone), branches).eval()
 
 
+def take_branch(model: MultiTaskModel, task: str, donor: Source) -> MultiTaskModel:
+    """Puts ``donor``'s branch for ``task`` into ``model`` in place of its own.
+
+    A branch only fits the features it was trained on, so ``donor``'s backbone must be
+    ``model``'s bit for bit: a branch trained with ``--freeze-backbone`` from ``model``'s
+    weights, say. The other tasks and the backbone are untouched.
+    """
+    given, donor = donor, load_any(donor)
+    for name, which in ((task, model), (task, donor)):
+        if name not in which.specs:
+            raise TeelabError(f"task {name}: {'the model' if which is model else given} has no "
+                              f"such task (it has {', '.join(which.specs)})")
+    theirs, ours = donor.backbone.state_dict(), model.backbone.state_dict()
+    if theirs.keys() != ours.keys() or any(not torch.equal(theirs[k], ours[k]) for k in ours):
+        raise TeelabError(f"{given}: its backbone is not the model's; a task's branch fits only "
+                          "the backbone it was trained on (train it with --freeze-backbone)")
+    name = donor.branch_name(task)
+    if name != model.branch_name(task):
+        raise TeelabError(f"task {task}: the branch {name} of {given} is not the model's "
+                          f"{model.branch_name(task)} (shared geometry differs)")
+    _install(model, name, copy.deepcopy(donor.tasks[name]))
+    return model
+
+
 def _same(a: Source, b: Source) -> bool:
     if isinstance(a, MultiTaskModel) or isinstance(b, MultiTaskModel):
         return a is b

@@ -4,7 +4,7 @@ import argparse
 import json
 from pathlib import Path
 
-from app.argtypes import comma_list
+from app.argtypes import comma_list, task_source
 from app.commands.info import resolve_tasks
 
 
@@ -20,13 +20,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "head where shapes fit), e.g. state,layer,parts")
     p.add_argument("--head", choices=("hyctas", "yolov8"), default="hyctas",
                    help="head variant of the tasks seeded from an official .pt (with --tasks)")
+    p.add_argument("--task-from", type=task_source, action="append", default=[],
+                   metavar="TASK=CKPT",
+                   help="then take TASK's branch from CKPT, whose backbone must be the composed "
+                        "model's bit for bit (a branch trained with --freeze-backbone); repeatable")
     p.add_argument("--half", action="store_true", help="store float16 weights (for shipping)")
     p.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     from model.checkpoint import read_meta, save_checkpoint
-    from model.compose import compose
+    from model.compose import compose, take_branch
     from model.ultralytics_import import is_ultralytics_checkpoint, load_ultralytics
 
     specs = resolve_tasks(args.tasks) if args.tasks else None
@@ -40,12 +44,15 @@ def run(args: argparse.Namespace) -> int:
             sources.append(source)
     backbone_from = loaded.get(args.backbone_from, args.backbone_from)
     model = compose(sources, backbone_from)
+    for task, donor in args.task_from:
+        take_branch(model, task, donor)
     base = {} if is_ultralytics_checkpoint(args.backbone_from) else read_meta(args.backbone_from)
     meta = {
         "parent": str(args.backbone_from),
         "imgsz": base.get("imgsz", 640),
         "parts_convention": base.get("parts_convention", "visual"),
-        "data": {"composed_from": [str(s) for s in args.sources]},
+        "data": {"composed_from": [str(s) for s in args.sources],
+                 **({"task_from": {t: str(d) for t, d in args.task_from}} if args.task_from else {})},
     }
     weights, json_path = save_checkpoint(model, args.out, meta, half=args.half)
     result = {"out": str(args.out), "weights": str(weights), "meta": str(json_path),

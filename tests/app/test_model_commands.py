@@ -85,3 +85,43 @@ def test_compose_writes_a_checkpoint_of_all_tasks(capsys, tmp_path):
     assert torch.equal(model.backbone.stem.conv.weight, a.backbone.stem.conv.weight)
     assert torch.equal(model.tasks["parts"].head.proto.cv3.conv.weight,
                        b.tasks["parts"].head.proto.cv3.conv.weight)
+
+
+def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys, tmp_path):
+    import copy
+
+    import torch
+
+    from model.checkpoint import load_checkpoint, save_checkpoint
+    from model.net.build import build_model
+    from model.net.tasks import TaskSpec
+
+    torch.manual_seed(1)
+    base = build_model([TaskSpec("state", "segment", ("x", "y")), TaskSpec("parts", "segment", ("p",))],
+                       head="yolov8")
+    tuned = copy.deepcopy(base)  # the parts branch retrained on base's own backbone
+    with torch.no_grad():
+        for value in tuned.tasks["parts"].parameters():
+            value.add_(0.5)
+    other = copy.deepcopy(tuned)  # ... and one whose backbone moved too
+    with torch.no_grad():
+        other.backbone.stem.conv.weight.add_(0.1)
+    for name, model in (("base", base), ("tuned", tuned), ("other", other)):
+        save_checkpoint(model, tmp_path / name, {"imgsz": 320})
+    code, out, err = teelab_here(capsys, "compose", "--from", tmp_path / "base", "--backbone-from",
+                                 tmp_path / "base", "--task-from", f"parts={tmp_path / 'tuned'}",
+                                 "--out", tmp_path / "mixed")
+    assert code == 0, err
+    mixed, meta = load_checkpoint(tmp_path / "mixed")
+    for key, value in mixed.state_dict().items():
+        source = tuned if key.startswith("tasks.parts.") else base
+        assert torch.equal(value, source.state_dict()[key]), key
+    assert meta["data"]["task_from"] == {"parts": str(tmp_path / "tuned")}
+    for given, message in ((f"parts={tmp_path / 'other'}", "its backbone is not the model's"),
+                           (f"layer={tmp_path / 'tuned'}", "task layer"), ("parts", "must be TASK=CKPT")):
+        code, _, err = teelab_here(capsys, "compose", "--from", tmp_path / "base", "--backbone-from",
+                                   tmp_path / "base", "--task-from", given, "--out", tmp_path / "bad")
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("teelab: error:"), lines
+        assert message in lines[0], lines
+    assert not (tmp_path / "bad.json").exists()
