@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     for task, donor in args.task_from:
         take_branch(model, task, donor)
     base = {} if is_ultralytics_checkpoint(args.backbone_from) else read_meta(args.backbone_from)
+    scores = task_metrics(list(model.specs), args.sources, args.task_from)
     meta = {
         "parent": str(args.backbone_from),
         "imgsz": base.get("imgsz", 640),
@@ -54,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         "data": {"composed_from": [str(s) for s in args.sources],
                  **({"task_from": {t: str(d) for t, d in args.task_from}} if args.task_from else {})},
     }
+    if scores:
+        meta["metrics"] = {"tasks": scores}
     weights, json_path = save_checkpoint(model, args.out, meta, half=args.half)
     result = {"out": str(args.out), "weights": str(weights), "meta": str(json_path),
               "tasks": list(model.specs), "backbone_from": str(args.backbone_from),
@@ -65,3 +68,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {weights} and {json_path}: tasks {', '.join(result['tasks'])}, "
               f"backbone from {args.backbone_from}, scale {model.scale}, {result['params']:,} params")
     return 0
+
+
+def task_metrics(tasks: list[str], sources: list[Path], task_from: list[tuple[str, Path]]) -> dict:
+    """Each task's validation scores from the checkpoint that gave its branch, where that
+    checkpoint's JSON has them: with the same backbone weights the branch gives exactly its
+    source's outputs, so the scores hold for the composed model (on that source's val split)."""
+    from model.checkpoint import read_meta
+    from model.ultralytics_import import is_ultralytics_checkpoint
+
+    giver: dict[str, Path] = {}
+    for source in sources:
+        if not is_ultralytics_checkpoint(source):
+            for task in read_meta(source).get("tasks", []):
+                giver.setdefault(task["name"], source)
+    giver.update(dict(task_from))
+    scores = {}
+    for task in tasks:
+        if task in giver:
+            found = read_meta(giver[task]).get("metrics", {}).get("tasks", {}).get(task)
+            if isinstance(found, dict):
+                scores[task] = found
+    return scores

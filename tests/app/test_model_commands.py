@@ -106,8 +106,10 @@ def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys,
     other = copy.deepcopy(tuned)  # ... and one whose backbone moved too
     with torch.no_grad():
         other.backbone.stem.conv.weight.add_(0.1)
+    scored = {name: {"tasks": {task: {"segm": {"map50": rank / 10}} for task in ("state", "parts")}}
+              for rank, name in enumerate(("base", "tuned", "other"), start=1)}
     for name, model in (("base", base), ("tuned", tuned), ("other", other)):
-        save_checkpoint(model, tmp_path / name, {"imgsz": 320})
+        save_checkpoint(model, tmp_path / name, {"imgsz": 320, "metrics": scored[name]})
     code, out, err = teelab_here(capsys, "compose", "--from", tmp_path / "base", "--backbone-from",
                                  tmp_path / "base", "--task-from", f"parts={tmp_path / 'tuned'}",
                                  "--out", tmp_path / "mixed")
@@ -117,6 +119,8 @@ def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys,
         source = tuned if key.startswith("tasks.parts.") else base
         assert torch.equal(value, source.state_dict()[key]), key
     assert meta["data"]["task_from"] == {"parts": str(tmp_path / "tuned")}
+    # Each task keeps the scores of the checkpoint its branch came from.
+    assert meta["metrics"]["tasks"] == {"state": {"segm": {"map50": 0.1}}, "parts": {"segm": {"map50": 0.2}}}
     for given, message in ((f"parts={tmp_path / 'other'}", "its backbone is not the model's"),
                            (f"layer={tmp_path / 'tuned'}", "task layer"), ("parts", "must be TASK=CKPT")):
         code, _, err = teelab_here(capsys, "compose", "--from", tmp_path / "base", "--backbone-from",
