@@ -5,7 +5,7 @@ The block is read from the card, so this test follows the card when it changes. 
 line is rewritten as follows, and only so:
 
 - a leading ``VAR=value`` (``OMP_NUM_THREADS=1``) goes into the command's environment;
-- every ``/tmp/...`` path moves under pytest's ``tmp_path``;
+- every ``/tmp/...`` path moves under pytest's ``tmp_path``, also after ``TASK=`` (``--task-from``);
 - ``--epochs N`` becomes ``--epochs 1``, and ``--n N`` (scenes to draw) becomes ``--n 8``;
 - a ``--fresh RECIPE`` file is copied under ``tmp_path`` with its ``/tmp/...`` paths moved the
   same way and every part's ``n`` cut to 4;
@@ -82,6 +82,9 @@ class Rewriter:
             shutil.copyfile(photo, self.photos / photo.name)
 
     def path(self, word: str) -> str:
+        named = re.fullmatch(r"([A-Za-z_-]+)=(/tmp/.*)", word)  # --task-from parts=/tmp/...
+        if named:
+            return f"{named.group(1)}={self.path(named.group(2))}"
         if word.startswith("/tmp/"):
             return str(self.tmp / word.removeprefix("/tmp/"))
         if word.rstrip("/") == PHOTO_SOURCE:
@@ -166,7 +169,8 @@ def test_model_card_commands_run_for_one_epoch(tmp_path, monkeypatch):
     runs = [(env, rewriter.words(words)) for env, words in parsed]
     for _, words in runs:  # nothing may touch the repository's model or look outside it
         assert not any(w.startswith((SHIP_PREFIX, "../")) for w in words), words
-        assert all(Path(w).is_relative_to(tmp_path) for w in words if w.startswith("/tmp/")), words
+        paths = [w.split("=", 1)[-1] for w in words if w.startswith("/tmp/") or "=/tmp/" in w]
+        assert all(Path(w).is_relative_to(tmp_path) for w in paths), words
     monkeypatch.chdir(REPO)  # the card's relative paths start at the repository root
     for env, words in runs:
         run_line(env, words, REPO)
