@@ -127,6 +127,9 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-det", type=positive_int, default=100, help="detections kept per image")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch and OpenCV threads (default: the cores other processes leave free)")
+    p.add_argument("--parts-crops", type=non_negative_int, default=None, metavar="N",
+                   help="find parts on a crop of each garment at N px (0: on the whole image; "
+                        "default: the checkpoint's)")
 
 
 def predictor_from_args(args: argparse.Namespace):
@@ -137,7 +140,7 @@ def predictor_from_args(args: argparse.Namespace):
 
     apply_thread_policy(args.threads)
     predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
-                          iou=args.iou, max_det=args.max_det)
+                          iou=args.iou, max_det=args.max_det, parts_crops=args.parts_crops)
     missing = [t for t in (args.tasks or []) if t not in predictor.specs]
     if missing:
         raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "

@@ -45,6 +45,14 @@ def inference_size(meta: dict) -> int:
     return int(meta.get("predict_imgsz") or meta.get("imgsz") or 640)
 
 
+def parts_crop_size(meta: dict) -> int:
+    """The size a checkpoint finds parts at on crops of each garment (its
+    ``parts_crops_imgsz``, ``python -m model.ship --parts-crops``), 0 where it finds them on
+    the whole image (see :mod:`model.parts_crops`). A malformed value counts as 0."""
+    size = meta.get("parts_crops_imgsz")
+    return size if type(size) is int and inference_size_problem(size) is None else 0
+
+
 def inference_size_problem(size: object) -> str | None:
     """Why ``size`` cannot be a ``predict_imgsz``, or None."""
     if type(size) is not int or not 32 <= size <= 8192 or size % 32:

@@ -16,6 +16,7 @@ from model.data.letterbox import boxes_to_original, letterbox, points_to_origina
 from model.mask_crops import MaskCrop, largest_outline
 from model.net.fuse import inference_input, inference_model
 from model.net.tasks import TaskSpec
+from model.parts_crops import CROP_MARGIN, crop_window, garments_to_crop, to_image
 from model.postprocess import (
     Detections,
     box_mask_crops,
@@ -54,6 +55,13 @@ class Instance:
         self._polygon, self._mask, self._crop = polygon, mask, crop
 
     @property
+    def mask_crop(self) -> MaskCrop:
+        """The mask as its box's window (made from the full mask where none was given)."""
+        if self._crop is None:
+            self._crop = MaskCrop(self._mask, 0, 0, tuple(self._mask.shape))
+        return self._crop
+
+    @property
     def mask_quality(self) -> float:
         return self._crop.quality if self._crop is not None else 1.0
 
@@ -82,6 +90,8 @@ class Instance:
 
 # Review predictions also count the detections between this score and ``conf``.
 LOW_CONF = 0.05
+# In the cropped parts mode, the task cropped around and the task found in the crops.
+GARMENT_TASK, PARTS_TASK = "state", "parts"
 
 
 @dataclass
@@ -124,12 +134,15 @@ class Predictor:
     ``shared_shapes``: tasks on one shared-geometry branch take their first task's kept
     anchors (the default; see :meth:`_select`); False runs each task's own NMS, as with
     separate branches, for comparison.
+    ``parts_crops``: find ``parts`` on a crop of each ``state`` garment, letterboxed to this
+    size (the seed paper's cropped mode, :mod:`model.parts_crops`), instead of on the whole
+    image; 0 turns it off; None (the default) takes the checkpoint's ``parts_crops_imgsz``.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
                  imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
-                 shared_shapes: bool = True) -> None:
+                 shared_shapes: bool = True, parts_crops: int | None = None) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
         onnx = not given and Path(checkpoint_or_model).suffix == ".onnx"
@@ -161,6 +174,23 @@ class Predictor:
         self.batch_size, self.agnostic = batch_size, agnostic
         groups = getattr(model, "shared_geometry", []) if shared_shapes else []
         self.follows = {task: group[0] for group in groups for task in group[1:]}
+        self.parts_crops = self._crop_size(parts_crops)
+
+    def _crop_size(self, asked: int | None) -> int:
+        """The cropped parts mode's input size, 0 where it is off or cannot apply."""
+        from model.checkpoint import parts_crop_size
+
+        size = parts_crop_size(self.meta) if asked is None else int(asked)
+        if size and size % 32:
+            raise TeelabError(f"parts crops: the size must be a multiple of 32, got {size}")
+        tasks_fit = all(self.specs.get(t) is not None and self.specs[t].type == "segment"
+                        for t in (GARMENT_TASK, PARTS_TASK))
+        # Parts on a shared-geometry branch take their shapes from another task's anchors.
+        shared = PARTS_TASK in self.follows or PARTS_TASK in self.follows.values()
+        if size and asked and (not tasks_fit or shared):
+            raise TeelabError(f"parts crops need segment tasks {GARMENT_TASK} and {PARTS_TASK}, "
+                              f"{PARTS_TASK} on its own branch; the model has {', '.join(self.specs)}")
+        return size if size and tasks_fit and not shared else 0
 
     def predict(self, images: np.ndarray | list[np.ndarray], tasks: list[str] | None = None,
                 progress: bool = False) -> list[dict[str, list[Instance]]]:
@@ -192,6 +222,11 @@ class Predictor:
                        review: bool = False) -> list[ReviewPrediction]:
         prepared = [letterbox(image, self.imgsz) for image in images]
         inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
+        cropped = bool(self.parts_crops) and (tasks is None or PARTS_TASK in tasks)
+        asked = tasks
+        if cropped:  # the whole image gives the garments; their crops give the parts
+            tasks = [t for t in (tasks or self.specs) if t != PARTS_TASK]
+            tasks += [] if GARMENT_TASK in tasks else [GARMENT_TASK]
         pooled: list[torch.Tensor] = []
         backbone = getattr(self.model, "backbone", None) if review else None
         hook = backbone.register_forward_hook(
@@ -229,7 +264,51 @@ class Predictor:
                     per_image[i].instances[task] = self._instances(
                         self.specs[task], detections, proto, images[i].shape[:2], ratio, pad,
                         review)
+        if cropped:
+            self._parts_from_crops(images, per_image, review)
+            if asked is not None and GARMENT_TASK not in asked:
+                for prediction in per_image:
+                    prediction.instances.pop(GARMENT_TASK)
+                    prediction.low_confidence.pop(GARMENT_TASK, None)
         return per_image
+
+    def _parts_from_crops(self, images: list[np.ndarray], per_image: list[ReviewPrediction],
+                          review: bool) -> None:
+        """Fills each image's ``parts`` from crops of its garments (see :mod:`model.parts_crops`),
+        best first, at most ``max_det``; a part keeps the score it has in its crop."""
+        spec, size = self.specs[PARTS_TASK], self.parts_crops
+        conf = min(self.conf, LOW_CONF) if review else self.conf
+        jobs = []
+        for i, (image, prediction) in enumerate(zip(images, per_image, strict=True)):
+            prediction.instances[PARTS_TASK] = []
+            if review:
+                prediction.low_confidence[PARTS_TASK] = 0
+            height, width = image.shape[:2]
+            for garment in garments_to_crop(prediction.instances.get(GARMENT_TASK, [])):
+                window = crop_window(garment.box, CROP_MARGIN, width, height)
+                if window is not None:
+                    jobs.append((i, window))
+        for start in range(0, len(jobs), self.batch_size):
+            chunk = jobs[start:start + self.batch_size]
+            prepared = [letterbox(images[i][y0:y1, x0:x1], size) for i, (x0, y0, x1, y1) in chunk]
+            inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
+            with torch.inference_mode():
+                output = self.model(inputs, tasks=[PARTS_TASK])[PARTS_TASK]
+                kept = select_detections(output, conf, self.iou, self.max_det, self.agnostic)
+                for k, ((i, window), detections) in enumerate(zip(chunk, kept, strict=True)):
+                    if review:
+                        sure = detections.scores > self.conf
+                        per_image[i].low_confidence[PARTS_TASK] += int((~sure).sum())
+                        detections = _subset(detections, sure)
+                    _, ratio, pad = prepared[k]
+                    crop_shape = (window[3] - window[1], window[2] - window[0])
+                    found = self._instances(spec, detections, output["proto"][k], crop_shape,
+                                            ratio, pad, review, input_size=size)
+                    per_image[i].instances[PARTS_TASK] += [
+                        to_image(part, window, images[i].shape[:2]) for part in found]
+        for prediction in per_image:
+            parts = sorted(prediction.instances[PARTS_TASK], key=lambda part: -part.score)
+            prediction.instances[PARTS_TASK] = parts[:self.max_det]
 
     def _select(self, outputs: dict[str, dict], conf: float) -> dict[str, list[Detections]]:
         """Per task, each image's detections. Tasks that share one instance branch keep the
@@ -245,12 +324,13 @@ class Predictor:
 
     def _instances(self, spec: TaskSpec, detections: Detections, proto: torch.Tensor | None,
                    orig_shape: tuple[int, int], ratio: float, pad: tuple[int, int],
-                   with_quality: bool = False) -> list[Instance]:
+                   with_quality: bool = False, input_size: int | None = None) -> list[Instance]:
         boxes = boxes_to_original(detections.boxes.float(), ratio, pad, orig_shape)
         if spec.type == "segment":
             # The quality pass only where asked (a plain predict keeps decode's signature).
             extra = {"with_quality": True} if with_quality else {}
-            crops = decode_mask_crops(proto, detections.mask_coef, boxes, (self.imgsz, self.imgsz),
+            side = input_size or self.imgsz
+            crops = decode_mask_crops(proto, detections.mask_coef, boxes, (side, side),
                                       orig_shape, ratio, pad, **extra)
         else:
             crops = box_mask_crops(boxes, orig_shape)

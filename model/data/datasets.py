@@ -44,6 +44,7 @@ from model.data.data_index import IndexedImage, garment_boxes, index_dataset, wa
 from model.data.label_geometry import place_labels
 from model.data.letterbox import PAD_VALUE, letterbox_bgr
 from model.net.tasks import TaskSpec
+from model.parts_crops import CROP_MARGIN, crop_window
 
 MASK_RATIO = 4
 
@@ -225,7 +226,7 @@ class PartsCropDataset(_SampleDataset):
 
     def __init__(self, folder: Path | str, specs: list[TaskSpec], imgsz: int = 640,
                  split: str | None = "train", augment: AugmentConfig | None = None, seed: int = 0,
-                 parts_task: str = "parts", garment_task: str = "state", margin: float = 0.15,
+                 parts_task: str = "parts", garment_task: str = "state", margin: float = CROP_MARGIN,
                  exclude_classes: tuple[str, ...] = ("table",)) -> None:
         if parts_task not in {s.name for s in specs}:
             raise TeelabError(f"cropped parts mode needs the task {parts_task!r} among the tasks")
@@ -237,21 +238,10 @@ class PartsCropDataset(_SampleDataset):
             if not record.labelled[parts_task]:
                 continue
             for garment_id, box in garments.get(record.file_name, []):
-                crop = _crop_window(box, margin, record.width, record.height)
+                crop = crop_window(box, margin, record.width, record.height)
                 if crop is not None:
                     views.append(View(i, crop, garment_id))
         super().__init__(records, views, specs, imgsz, augment, seed)
-
-
-def _crop_window(box: np.ndarray, margin: float, width: int, height: int):
-    x1, y1, x2, y2 = (float(v) for v in box)
-    dx, dy = (x2 - x1) * margin, (y2 - y1) * margin
-    left, top = max(0, int(np.floor(x1 - dx))), max(0, int(np.floor(y1 - dy)))
-    right = min(width or int(np.ceil(x2 + dx)), int(np.ceil(x2 + dx)))
-    bottom = min(height or int(np.ceil(y2 + dy)), int(np.ceil(y2 + dy)))
-    if right - left < 2 or bottom - top < 2:
-        return None
-    return left, top, right, bottom
 
 
 def collate(samples: list[dict]) -> dict:

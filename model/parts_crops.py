@@ -1,0 +1,78 @@
+"""The seed paper's cropped mode for parts, at prediction: which garments get a crop, the
+window each crop takes, and how a part found in a crop goes back to the image.
+
+Training (:class:`model.data.datasets.PartsCropDataset`) and prediction
+(:class:`model.predictor.Predictor` with ``parts_crops``) cut the same windows, so a
+garment's parts are seen at the same scale both times. In a pile at 384 px a collar is
+about 10 px across; in its garment's crop it is three to four times that.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pycocotools import mask as mask_utils
+
+if TYPE_CHECKING:
+    from model.predictor import Instance
+
+# Each side of a garment's box grows by this share of the box, so the crop shows its edge.
+CROP_MARGIN = 0.15
+# Garments scoring under this get no crop: the display threshold, since a crop costs a
+# forward pass and scoring settings keep up to 100 garments an image.
+GARMENT_FLOOR = 0.25
+# Two garment proposals whose masks overlap more than this are one garment seen twice;
+# only the better gets a crop (two garments of a pile show disjoint visible regions).
+SAME_GARMENT_IOU = 0.5
+# At most this many crops an image (the best garments first).
+MAX_CROPS = 16
+# Garment classes that have no parts.
+NO_PARTS = ("table",)
+
+
+def crop_window(box, margin: float, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """The (x0, y0, x1, y1) pixel window around ``box`` (x1, y1, x2, y2) grown by ``margin``
+    of its size on each side and clipped to the image (``width`` / ``height`` 0: unknown, not
+    clipped there); None when under 2 pixels either way."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    dx, dy = (x2 - x1) * margin, (y2 - y1) * margin
+    left, top = max(0, int(np.floor(x1 - dx))), max(0, int(np.floor(y1 - dy)))
+    right = min(width or int(np.ceil(x2 + dx)), int(np.ceil(x2 + dx)))
+    bottom = min(height or int(np.ceil(y2 + dy)), int(np.ceil(y2 + dy)))
+    if right - left < 2 or bottom - top < 2:
+        return None
+    return left, top, right, bottom
+
+
+def garments_to_crop(garments: list[Instance], floor: float = GARMENT_FLOOR,
+                     same_iou: float = SAME_GARMENT_IOU, limit: int = MAX_CROPS) -> list[Instance]:
+    """The garments (best first, as the Predictor gives them) that get a crop: scoring at
+    least ``floor``, not of a class in :data:`NO_PARTS`, and not a second view of a better one."""
+    kept: list[Instance] = []
+    kept_rles: list[dict] = []
+    for garment in garments:
+        if len(kept) >= limit:
+            break
+        if garment.score < floor or garment.class_name in NO_PARTS:
+            continue
+        rle = garment.rle
+        if kept_rles and float(mask_utils.iou([rle], kept_rles, [0] * len(kept_rles)).max()) > same_iou:
+            continue
+        kept.append(garment)
+        kept_rles.append(rle)
+    return kept
+
+
+def to_image(part: Instance, window: tuple[int, int, int, int], shape: tuple[int, int]) -> Instance:
+    """A part found in the crop ``window`` (x0, y0, x1, y1) as an instance of the whole
+    image of ``shape`` (h, w): its box moved by the window's corner, its mask placed there."""
+    from model.predictor import Instance
+
+    x0, y0 = window[0], window[1]
+    x1, y1, x2, y2 = part.box
+    crop = part.mask_crop
+    placed = dataclasses.replace(crop, row0=crop.row0 + y0, col0=crop.col0 + x0, shape=tuple(shape))
+    return Instance(class_id=part.class_id, class_name=part.class_name, score=part.score,
+                    box=(x1 + x0, y1 + y0, x2 + x0, y2 + y0), crop=placed, margin=part.margin)
