@@ -123,7 +123,8 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     """
     p.add_argument("--conf", type=unit_fraction, default=0.001,
                    help="score threshold (default 0.001, for mAP; 0.25 for display)")
-    p.add_argument("--iou", type=unit_fraction, default=0.7, help="NMS IoU threshold")
+    p.add_argument("--iou", type=unit_fraction, default=None,
+                   help="NMS IoU threshold (default: the checkpoint's, else 0.7)")
     p.add_argument("--max-det", type=positive_int, default=100, help="detections kept per image")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch and OpenCV threads (default: the cores other processes leave free)")

@@ -45,12 +45,30 @@ def inference_size(meta: dict) -> int:
     return int(meta.get("predict_imgsz") or meta.get("imgsz") or 640)
 
 
+# The NMS IoU threshold of a checkpoint that names none (``predict_iou``).
+DEFAULT_IOU = 0.7
+
+
+def inference_iou(meta: dict) -> float:
+    """The NMS IoU threshold a checkpoint predicts with unless told otherwise: its
+    ``predict_iou``, where one was chosen on a tuning set (``python -m model.ship
+    --predict-iou``), else :data:`DEFAULT_IOU`. A malformed value counts as unset."""
+    iou = meta.get("predict_iou")
+    return DEFAULT_IOU if iou is None else float(iou)
+
+
+def iou_problem(iou: object) -> str | None:
+    """Why ``iou`` cannot be a ``predict_iou``, or None."""
+    if type(iou) not in (int, float) or not 0.0 < iou <= 1.0:
+        return f"predict_iou {iou!r:.20} is not a number in (0, 1]"
+    return None
+
+
 def parts_crop_size(meta: dict) -> int:
     """The size a checkpoint finds parts at on crops of each garment (its
     ``parts_crops_imgsz``, ``python -m model.ship --parts-crops``), 0 where it finds them on
-    the whole image (see :mod:`model.parts_crops`). A malformed value counts as 0."""
-    size = meta.get("parts_crops_imgsz")
-    return size if type(size) is int and inference_size_problem(size) is None else 0
+    the whole image (see :mod:`model.parts_crops`; ``read_meta`` refuses a malformed size)."""
+    return int(meta.get("parts_crops_imgsz") or 0)
 
 
 def inference_size_problem(size: object) -> str | None:
@@ -60,12 +78,21 @@ def inference_size_problem(size: object) -> str | None:
     return None
 
 
-def carried_inference_size(parent: dict, imgsz: int) -> dict:
-    """The ``predict_imgsz`` a model fine-tuned from ``parent`` (its JSON) at ``imgsz`` keeps:
-    the parent's, where it trained at the same size (garments then keep their scale); none
-    otherwise, so the child predicts at the size it trained at."""
-    size = parent.get("predict_imgsz")
-    return {"predict_imgsz": size} if size and parent.get("imgsz") == imgsz else {}
+def carried_inference_settings(parent: dict, imgsz: int, parts_crops: bool = True) -> dict:
+    """What a model fine-tuned from ``parent`` (its JSON) at ``imgsz`` keeps of the settings
+    chosen for it on a tuning set: ``predict_imgsz`` and ``parts_crops_imgsz`` where it trained
+    at the parent's size (garments then keep their scale; crops only where it trained on
+    crops, ``parts_crops``), so that otherwise it predicts at the size it trained at; and
+    ``predict_iou`` always (how close two garments of a pile lie does not change)."""
+    kept = {}
+    same_size = parent.get("imgsz") == imgsz
+    if parent.get("predict_imgsz") and same_size:
+        kept["predict_imgsz"] = parent["predict_imgsz"]
+    if parts_crop_size(parent) and same_size and parts_crops:
+        kept["parts_crops_imgsz"] = parent["parts_crops_imgsz"]
+    if parent.get("predict_iou") is not None:
+        kept["predict_iou"] = parent["predict_iou"]
+    return kept
 
 
 def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None = None,
@@ -161,6 +188,9 @@ def _meta_problem(meta: dict) -> str | None:
         problem = inference_size_problem(size)
         if problem:
             return problem
+    for key, problem_of in (("predict_iou", iou_problem), ("parts_crops_imgsz", inference_size_problem)):
+        if meta.get(key) is not None and problem_of(meta[key]):
+            return f"{key}: {problem_of(meta[key])}"
     try:
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})

@@ -140,7 +140,7 @@ class Predictor:
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
-                 imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
+                 imgsz: int | None = None, conf: float = 0.25, iou: float | None = None,
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
                  shared_shapes: bool = True, parts_crops: int | None = None) -> None:
         meta: dict = {}
@@ -155,7 +155,7 @@ class Predictor:
         else:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
-        from model.checkpoint import inference_size
+        from model.checkpoint import inference_iou, inference_size
         # An ONNX graph has the one size it was exported at.
         default = inference_size(meta) if meta and not onnx else getattr(model, "imgsz", None)
         self.imgsz = int(imgsz or default or 640)
@@ -170,7 +170,8 @@ class Predictor:
         self.model = model if onnx else inference_model(model, self.device, in_place=not given)
         self.specs: dict[str, TaskSpec] = dict(model.specs)
         self.meta = meta
-        self.conf, self.iou, self.max_det = conf, iou, max_det
+        # The NMS IoU: as asked, else the checkpoint's (chosen on a tuning set), else 0.7.
+        self.conf, self.iou, self.max_det = conf, inference_iou(meta) if iou is None else iou, max_det
         self.batch_size, self.agnostic = batch_size, agnostic
         groups = getattr(model, "shared_geometry", []) if shared_shapes else []
         self.follows = {task: group[0] for group in groups for task in group[1:]}

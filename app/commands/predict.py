@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     specs = [predictor.specs[t] for t in (args.tasks or predictor.specs)]
     collector = PredictionCollector(specs, {
         "weights": str(args.weights), "imgsz": predictor.imgsz, "conf": args.conf,
-        "iou": args.iou, "max_det": args.max_det, "source": str(folder)})
+        "iou": predictor.iou, "max_det": args.max_det, "parts_crops": predictor.parts_crops,
+        "source": str(folder)})
     skipped, elapsed = [], 0.0
     with data_warnings_on_stderr(), tqdm(total=len(paths), desc="predict", unit="img") as bar:
         for start in range(0, len(paths), args.batch):

@@ -29,6 +29,7 @@ def evaluate_checkpoint(checkpoint: Path, data: Path, tasks: list[str], imgsz: i
     from model.eval.evaluate import evaluate_model
     from model.predictor import Predictor
 
-    predictor = Predictor(str(checkpoint), device=device, imgsz=imgsz, conf=0.001, iou=0.7)
+    # Each checkpoint at its own NMS IoU (the one it proposes with; 0.7 where it names none).
+    predictor = Predictor(str(checkpoint), device=device, imgsz=imgsz, conf=0.001)
     return evaluate_model(predictor.predict, list(predictor.specs.values()), data, split="val",
                           tasks=tasks)

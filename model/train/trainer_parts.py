@@ -14,7 +14,7 @@ from torch.utils.data import ConcatDataset, DataLoader, DistributedSampler
 
 from common.errors import TeelabError
 from model.checkpoint import (
-    carried_inference_size,
+    carried_inference_settings,
     checkpoint_paths,
     load_checkpoint,
     save_checkpoint,
@@ -223,13 +223,13 @@ def _fixed_prefixes(config, model: MultiTaskModel, wanted: list[str]) -> tuple[s
 def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
                     ) -> tuple[MultiTaskModel, str | None, dict]:
     """The model a run starts from, its parent's path, and what the run's checkpoints keep
-    of the starting checkpoint's JSON (:func:`~model.checkpoint.carried_inference_size`)."""
+    of the starting checkpoint's JSON (:func:`~model.checkpoint.carried_inference_settings`)."""
     if config.resume:
         last = Path(config.out) / "last"
         if not checkpoint_paths(last)[1].exists():
             raise TeelabError(f"{config.out}: nothing to resume (no last.json)")
         model, meta = load_checkpoint(last)
-        return model, meta.get("parent"), carried_inference_size(meta, config.imgsz)
+        return model, meta.get("parent"), carried_inference_settings(meta, config.imgsz, config.parts_crops)
     if config.weights is None:
         return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
                            shared_geometry=config.shared_geometry), None, {}
@@ -240,7 +240,7 @@ def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
         elif tuple(model.specs[name].classes) != tuple(folder_specs[name].classes):
             raise TeelabError(f"task {name}: the checkpoint's classes {list(model.specs[name].classes)} "
                               f"differ from the data's {list(folder_specs[name].classes)}")
-    return model, str(config.weights), carried_inference_size(meta, config.imgsz)
+    return model, str(config.weights), carried_inference_settings(meta, config.imgsz, config.parts_crops)
 
 
 def _fresh_and_fixed(config, specs: list, folder: Path) -> torch.utils.data.Dataset:

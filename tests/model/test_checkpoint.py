@@ -111,3 +111,35 @@ def test_a_bad_inference_size_is_refused_when_read(model, tmp_path, size):
     save_checkpoint(model, tmp_path / "m", {"imgsz": 64, "predict_imgsz": size})
     with pytest.raises(TeelabError, match="predict_imgsz .* is not a multiple of 32"):
         read_meta(tmp_path / "m")
+
+
+def test_a_chosen_nms_iou_is_the_predictors_default_ships_and_is_checked(model, tmp_path, capsys):
+    save_checkpoint(model, tmp_path / "trained", {"imgsz": 64})
+    assert Predictor(tmp_path / "trained").iou == 0.7  # none chosen
+    assert ship_main([str(tmp_path / "trained"), str(tmp_path / "ship"), "--predict-iou", "0.5"]) == 0
+    assert read_meta(tmp_path / "ship")["predict_iou"] == 0.5
+    assert Predictor(tmp_path / "ship").iou == 0.5
+    assert Predictor(tmp_path / "ship", iou=0.6).iou == 0.6  # asked for: what was asked
+    assert ship_main([str(tmp_path / "ship"), str(tmp_path / "again")]) == 0
+    assert read_meta(tmp_path / "again")["predict_iou"] == 0.5  # a copy of a copy keeps it
+    with pytest.raises(SystemExit) as stop:
+        ship_main([str(tmp_path / "trained"), str(tmp_path / "bad"), "--predict-iou", "1.5"])
+    assert stop.value.code == 2 and "predict_iou 1.5 is not a number in (0, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "bad.json").exists()
+    for bad in (0, "0.5", 2.0, True):
+        save_checkpoint(model, tmp_path / "m", {"imgsz": 64, "predict_iou": bad})
+        with pytest.raises(TeelabError, match="predict_iou: predict_iou .* is not a number"):
+            read_meta(tmp_path / "m")
+
+
+def test_a_fine_tuned_model_keeps_the_settings_chosen_for_its_parent():
+    from model.checkpoint import carried_inference_settings
+
+    parent = {"imgsz": 320, "predict_imgsz": 384, "predict_iou": 0.5, "parts_crops_imgsz": 320}
+    assert carried_inference_settings(parent, 320) == {
+        "predict_imgsz": 384, "predict_iou": 0.5, "parts_crops_imgsz": 320}
+    # At another size only the NMS IoU carries; without crops in training, no crops.
+    assert carried_inference_settings(parent, 256) == {"predict_iou": 0.5}
+    assert carried_inference_settings(parent, 320, parts_crops=False) == {
+        "predict_imgsz": 384, "predict_iou": 0.5}
+    assert carried_inference_settings({"imgsz": 320}, 320) == {}
