@@ -1,10 +1,13 @@
 """The seed paper's cropped mode for parts, at prediction: which garments get a crop, the
-window each crop takes, and how a part found in a crop goes back to the image.
+window each crop takes, how a part found in a crop goes back to the image, and how the parts
+of the crops and of the whole image become one list.
 
 Training (:class:`model.data.datasets.PartsCropDataset`) and prediction
 (:class:`model.predictor.Predictor` with ``parts_crops``) cut the same windows, so a
 garment's parts are seen at the same scale both times. In a pile at 384 px a collar is
-about 10 px across; in its garment's crop it is three to four times that.
+about 10 px across; in its garment's crop it is three to four times that. Training shows the
+branch whole images beside the crops, and prediction keeps both views: on the tuning set the
+crops find more collars, the whole image more sleeves and halves (MODEL_CARD, "Parts on crops").
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ SAME_GARMENT_IOU = 0.5
 MAX_CROPS = 16
 # Garment classes that have no parts.
 NO_PARTS = ("table",)
+# A part of one class whose mask overlaps a better one of that class more than this, from
+# either view, is the same part found twice.
+SAME_PART_IOU = 0.5
 
 
 def crop_window(box, margin: float, width: int, height: int) -> tuple[int, int, int, int] | None:
@@ -76,3 +82,21 @@ def to_image(part: Instance, window: tuple[int, int, int, int], shape: tuple[int
     placed = dataclasses.replace(crop, row0=crop.row0 + y0, col0=crop.col0 + x0, shape=tuple(shape))
     return Instance(class_id=part.class_id, class_name=part.class_name, score=part.score,
                     box=(x1 + x0, y1 + y0, x2 + x0, y2 + y0), crop=placed, margin=part.margin)
+
+
+def merge_views(parts: list[Instance], limit: int, same_iou: float = SAME_PART_IOU) -> list[Instance]:
+    """One list from the parts of the whole image and of the crops: best first, and per class
+    a part whose mask overlaps a better kept one more than ``same_iou`` left out; at most
+    ``limit``."""
+    ranked = sorted(parts, key=lambda part: -part.score)
+    kept: list[Instance] = []
+    kept_rles: dict[int, list[dict]] = {}
+    for part in ranked:
+        if len(kept) >= limit:
+            break
+        rle, same_class = part.rle, kept_rles.setdefault(part.class_id, [])
+        if same_class and float(mask_utils.iou([rle], same_class, [0] * len(same_class)).max()) > same_iou:
+            continue
+        kept.append(part)
+        same_class.append(rle)
+    return kept

@@ -16,7 +16,7 @@ from model.data.letterbox import boxes_to_original, letterbox, points_to_origina
 from model.mask_crops import MaskCrop, largest_outline
 from model.net.fuse import inference_input, inference_model
 from model.net.tasks import TaskSpec
-from model.parts_crops import CROP_MARGIN, crop_window, garments_to_crop, to_image
+from model.parts_crops import CROP_MARGIN, crop_window, garments_to_crop, merge_views, to_image
 from model.postprocess import (
     Detections,
     box_mask_crops,
@@ -134,9 +134,10 @@ class Predictor:
     ``shared_shapes``: tasks on one shared-geometry branch take their first task's kept
     anchors (the default; see :meth:`_select`); False runs each task's own NMS, as with
     separate branches, for comparison.
-    ``parts_crops``: find ``parts`` on a crop of each ``state`` garment, letterboxed to this
-    size (the seed paper's cropped mode, :mod:`model.parts_crops`), instead of on the whole
-    image; 0 turns it off; None (the default) takes the checkpoint's ``parts_crops_imgsz``.
+    ``parts_crops``: also find ``parts`` on a crop of each ``state`` garment, letterboxed to
+    this size (the seed paper's cropped mode, :mod:`model.parts_crops`), and merge them with
+    the whole image's; 0 turns it off; None (the default) takes the checkpoint's
+    ``parts_crops_imgsz``.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
@@ -225,9 +226,8 @@ class Predictor:
         inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
         cropped = bool(self.parts_crops) and (tasks is None or PARTS_TASK in tasks)
         asked = tasks
-        if cropped:  # the whole image gives the garments; their crops give the parts
-            tasks = [t for t in (tasks or self.specs) if t != PARTS_TASK]
-            tasks += [] if GARMENT_TASK in tasks else [GARMENT_TASK]
+        if cropped and tasks is not None and GARMENT_TASK not in tasks:
+            tasks = [*tasks, GARMENT_TASK]  # the garments say where to crop
         pooled: list[torch.Tensor] = []
         backbone = getattr(self.model, "backbone", None) if review else None
         hook = backbone.register_forward_hook(
@@ -275,15 +275,14 @@ class Predictor:
 
     def _parts_from_crops(self, images: list[np.ndarray], per_image: list[ReviewPrediction],
                           review: bool) -> None:
-        """Fills each image's ``parts`` from crops of its garments (see :mod:`model.parts_crops`),
-        best first, at most ``max_det``; a part keeps the score it has in its crop."""
+        """Adds to each image's ``parts`` those found on crops of its garments and merges the
+        two views (:func:`~model.parts_crops.merge_views`), best first, at most ``max_det``; a
+        part keeps the score it has in its view. In review, ``low_confidence`` also counts the
+        crops' detections just under ``conf``."""
         spec, size = self.specs[PARTS_TASK], self.parts_crops
         conf = min(self.conf, LOW_CONF) if review else self.conf
         jobs = []
         for i, (image, prediction) in enumerate(zip(images, per_image, strict=True)):
-            prediction.instances[PARTS_TASK] = []
-            if review:
-                prediction.low_confidence[PARTS_TASK] = 0
             height, width = image.shape[:2]
             for garment in garments_to_crop(prediction.instances.get(GARMENT_TASK, [])):
                 window = crop_window(garment.box, CROP_MARGIN, width, height)
@@ -308,8 +307,7 @@ class Predictor:
                     per_image[i].instances[PARTS_TASK] += [
                         to_image(part, window, images[i].shape[:2]) for part in found]
         for prediction in per_image:
-            parts = sorted(prediction.instances[PARTS_TASK], key=lambda part: -part.score)
-            prediction.instances[PARTS_TASK] = parts[:self.max_det]
+            prediction.instances[PARTS_TASK] = merge_views(prediction.instances[PARTS_TASK], self.max_det)
 
     def _select(self, outputs: dict[str, dict], conf: float) -> dict[str, list[Detections]]:
         """Per task, each image's detections. Tasks that share one instance branch keep the

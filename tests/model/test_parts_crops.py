@@ -1,5 +1,6 @@
-"""The cropped parts mode at prediction: which garments get a crop, and where a part found
-in a crop lands in the image. A stand-in model with known outputs, so every pixel is known."""
+"""The cropped parts mode at prediction: which garments get a crop, where a part found in a
+crop lands in the image, and how the crops' parts join the whole image's. A stand-in model
+with known outputs, so every pixel is known."""
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ from common.errors import TeelabError
 from model.checkpoint import read_meta, save_checkpoint
 from model.mask_crops import MaskCrop
 from model.net.tasks import TaskSpec
-from model.parts_crops import CROP_MARGIN, crop_window, garments_to_crop
+from model.parts_crops import CROP_MARGIN, crop_window, garments_to_crop, merge_views
 from model.predictor import Instance, Predictor
 from model.ship import main as ship_main
 
@@ -24,8 +25,9 @@ def _anchors(size: int) -> int:
 
 class GarmentsAndPartsModel(torch.nn.Module):
     """On a whole image (``IMGSZ``): garment A (0.9), garment B (0.7), a table (0.95), and a
-    0.1 garment. On a crop (``CROP``, parts only): a collar (0.6) filling input pixels
-    8..16 x 10..20 (inside both crops' letterboxed content), and a 0.1 sleeve. Masks fill their boxes. Records each call."""
+    0.1 garment. For parts, on any input: a collar (0.6) filling input pixels 8..16 x 10..20
+    (inside both crops' letterboxed content), and a 0.1 sleeve. Masks fill their boxes.
+    Records each call."""
 
     def __init__(self, garment_a: list[float], garment_b: list[float], table: list[float]):
         super().__init__()
@@ -78,16 +80,21 @@ def _expected_collar(garment_box_in_input: list[float]) -> tuple[float, float, f
             (16 - pad_x) / ratio + x0, (20 - pad_y) / ratio + y0)
 
 
-def test_parts_come_from_each_garments_crop_and_land_where_the_crop_was():
+WHOLE_IMAGE_COLLAR = [16.0, 20.0, 32.0, 40.0]  # input pixels 8..16 x 10..20, times 2
+
+
+def test_parts_come_from_the_image_and_each_garments_crop_and_land_where_the_crop_was():
     predictor = Predictor(_model(), imgsz=IMGSZ, parts_crops=CROP)
     assert predictor.parts_crops == CROP
     (result,) = predictor.predict(np.zeros((128, 128, 3), np.uint8))
     calls = predictor.model.calls
-    # The whole image runs without parts; one batch of crops (A and B, not the table) runs parts only.
-    assert calls == [(("state",), (1, 3, IMGSZ, IMGSZ)), (("parts",), (2, 3, CROP, CROP))]
+    # The whole image runs every task; one batch of crops (A and B, not the table) runs parts only.
+    assert calls == [(("state", "parts"), (1, 3, IMGSZ, IMGSZ)), (("parts",), (2, 3, CROP, CROP))]
     assert [(g.class_name, round(g.score, 2)) for g in result["state"]] == [("table", 0.95), ("flat", 0.9), ("flat", 0.7)]
-    collars = result["parts"]  # the 0.1 sleeves fall under conf
-    assert [(p.class_name, round(p.score, 2)) for p in collars] == [("collar", 0.6), ("collar", 0.6)]
+    parts = result["parts"]  # the 0.1 sleeves fall under conf
+    assert [(p.class_name, round(p.score, 2)) for p in parts] == [("collar", 0.6)] * 3
+    assert np.allclose(parts[0].box, WHOLE_IMAGE_COLLAR)  # the image's view first at equal scores
+    collars = parts[1:]
     for part, garment in zip(collars, ([10.0, 10.0, 30.0, 20.0], [40.0, 30.0, 60.0, 60.0]), strict=True):
         expected = _expected_collar(garment)
         assert np.allclose(part.box, expected, atol=1e-3)
@@ -104,8 +111,11 @@ def test_asking_for_parts_alone_still_crops_and_returns_only_parts():
     predictor = Predictor(_model(), imgsz=IMGSZ, parts_crops=CROP, conf=0.05)
     (result,) = predictor.predict(np.zeros((128, 128, 3), np.uint8), tasks=["parts"])
     assert list(result) == ["parts"]
-    # conf 0.05 lets the 0.1 sleeves through; the 0.1 garment still gets no crop (floor 0.25).
-    assert sorted(p.class_name for p in result["parts"]) == ["collar", "collar", "sleeve", "sleeve"]
+    # conf 0.05 lets the 0.1 sleeves through (the whole image's and each crop's, each at its
+    # view's top-left corner, so none repeats another); the 0.1 garment still gets no crop
+    # (floor 0.25).
+    assert sorted(p.class_name for p in result["parts"]) == ["collar"] * 3 + ["sleeve"] * 3
+    assert [call[0] for call in predictor.model.calls] == [("parts", "state"), ("parts",)]
     assert predictor.model.calls[-1] == (("parts",), (2, 3, CROP, CROP))
 
 
@@ -119,8 +129,8 @@ def test_without_crops_parts_come_from_the_whole_image():
 def test_review_counts_the_crops_low_guesses():
     predictor = Predictor(_model(), imgsz=IMGSZ, parts_crops=CROP)
     (review,) = predictor.predict_for_review([np.zeros((128, 128, 3), np.uint8)])
-    assert [p.class_name for p in review.instances["parts"]] == ["collar", "collar"]
-    assert review.low_confidence["parts"] == 2  # one 0.1 sleeve per crop
+    assert [p.class_name for p in review.instances["parts"]] == ["collar"] * 3
+    assert review.low_confidence["parts"] == 3  # one 0.1 sleeve in the image and in each crop
     assert review.instances["parts"][0].mask_quality > 0.99
 
 
@@ -176,3 +186,18 @@ def test_the_crop_size_ships_with_the_checkpoint_and_is_the_predictors_default(t
     one_task = build_model([PARTS], scale="n", head="yolov8").eval()
     with pytest.raises(TeelabError, match="parts crops need segment tasks state and parts"):
         Predictor(one_task, imgsz=IMGSZ, parts_crops=CROP)
+
+
+def test_merging_the_views_drops_a_part_found_twice_and_keeps_other_classes():
+    def part(r0, r1, c0, c1, score, class_id=0):
+        mask = np.zeros((40, 40), bool)
+        mask[r0:r1, c0:c1] = True
+        return Instance(class_id, "collar" if class_id == 0 else "sleeve", score,
+                        (float(c0), float(r0), float(c1), float(r1)), crop=MaskCrop(mask, 0, 0, mask.shape))
+
+    whole = part(0, 10, 0, 10, 0.5)
+    from_crop = part(0, 10, 1, 10, 0.7)  # 90 % of the same pixels, scored higher
+    other_class = part(0, 10, 0, 10, 0.4, class_id=1)  # the same pixels, another class
+    apart = part(20, 30, 20, 30, 0.3)
+    assert merge_views([whole, from_crop, other_class, apart], limit=10) == [from_crop, other_class, apart]
+    assert merge_views([whole, apart], limit=1) == [whole]
