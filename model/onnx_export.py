@@ -53,10 +53,13 @@ def export_onnx(model: nn.Module, meta: dict, out: str | Path, opset: int = OPSE
     """Writes ``model`` (a :class:`model.multitask.MultiTaskModel`) to ``out`` (NAME.onnx)
     and its JSON beside it; ``meta`` is the checkpoint's JSON. The graph takes the size the
     checkpoint predicts at (:func:`~model.checkpoint.inference_size`), which its JSON records
-    as ``imgsz``."""
+    as ``imgsz``. The graph runs at that one size, so the cropped parts mode
+    (``parts_crops_imgsz``) stays only where it crops at that size too."""
     onnx_path, json_path = onnx_paths(out)
     imgsz = inference_size(meta)
     meta = {key: value for key, value in meta.items() if key != "predict_imgsz"}
+    if meta.get("parts_crops_imgsz") != imgsz:
+        meta.pop("parts_crops_imgsz", None)
     folded = fold_batch_norms(model.to("cpu")).float()
     example = torch.zeros(2, 3, imgsz, imgsz)  # batch 2: a batch of 1 could be specialised
     with torch.inference_mode():

@@ -192,6 +192,11 @@ class Predictor:
         if size and asked and (not tasks_fit or shared):
             raise TeelabError(f"parts crops need segment tasks {GARMENT_TASK} and {PARTS_TASK}, "
                               f"{PARTS_TASK} on its own branch; the model has {', '.join(self.specs)}")
+        fixed = getattr(self.model, "session", None) is not None  # an ONNX graph: one input size
+        if size and fixed and size != self.imgsz:
+            if asked:
+                raise TeelabError(f"parts crops at {size} px: this ONNX graph runs at {self.imgsz} px only")
+            return 0
         return size if size and tasks_fit and not shared else 0
 
     def predict(self, images: np.ndarray | list[np.ndarray], tasks: list[str] | None = None,

@@ -176,12 +176,18 @@ def test_model_card_commands_run_for_one_epoch(tmp_path, monkeypatch):
         run_line(env, words, REPO)
 
     ship_words = parsed[-1][1]
-    shipped = Path(rewriter.words(ship_words)[4])  # python -m model.ship SRC DST [--predict-imgsz N]
+    shipped = Path(rewriter.words(ship_words)[4])  # python -m model.ship SRC DST [options]
     assert shipped.parent == rewriter.shipped
     model, meta = load_checkpoint(shipped)
     if "--predict-imgsz" in ship_words:
         size = int(ship_words[ship_words.index("--predict-imgsz") + 1])
         assert meta["predict_imgsz"] == size and Predictor(shipped).imgsz == size
+    if "--predict-iou" in ship_words:
+        iou = float(ship_words[ship_words.index("--predict-iou") + 1])
+        assert meta["predict_iou"] == iou and Predictor(shipped).iou == iou
+    if "--parts-crops" in ship_words:
+        size = int(ship_words[ship_words.index("--parts-crops") + 1])
+        assert meta["parts_crops_imgsz"] == size and Predictor(shipped).parts_crops == size
     assert sorted(model.specs) == ["layer", "parts", "state"]
     assert meta["dtype"] == "float16"
     with safe_open(str(shipped.with_name(shipped.name + ".safetensors")), "pt") as weights:

@@ -2,6 +2,8 @@
 crop lands in the image, and how the crops' parts join the whole image's. A stand-in model
 with known outputs, so every pixel is known."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -201,3 +203,19 @@ def test_merging_the_views_drops_a_part_found_twice_and_keeps_other_classes():
     apart = part(20, 30, 20, 30, 0.3)
     assert merge_views([whole, from_crop, other_class, apart], limit=10) == [from_crop, other_class, apart]
     assert merge_views([whole, apart], limit=1) == [whole]
+
+
+def test_an_onnx_graph_keeps_crops_only_at_its_own_size(tmp_path):
+    from model.net.build import build_model
+    from model.onnx_export import export_onnx
+
+    torch.manual_seed(0)
+    model = build_model([STATE, PARTS], scale="n", head="yolov8").eval()
+    for name, crops in (("other", 32), ("same", 64)):
+        save_checkpoint(model, tmp_path / name, {"imgsz": 64, "parts_crops_imgsz": crops})
+        export_onnx(model, read_meta(tmp_path / name), tmp_path / f"{name}-graph.onnx")
+    assert "parts_crops_imgsz" not in json.loads((tmp_path / "other-graph.json").read_text())
+    assert Predictor(tmp_path / "other-graph.onnx").parts_crops == 0
+    assert Predictor(tmp_path / "same-graph.onnx").parts_crops == 64
+    with pytest.raises(TeelabError, match="this ONNX graph runs at 64 px only"):
+        Predictor(tmp_path / "other-graph.onnx", parts_crops=32)
