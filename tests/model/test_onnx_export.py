@@ -106,14 +106,24 @@ def test_predict_runs_an_onnx_file_as_a_user_types_it(exported, capsys, monkeypa
     for path in sorted((DEMO / "images").iterdir())[:2]:
         shutil.copy(path, "photos")
     runs = {}
-    for weights, out in (("model.onnx", "from-onnx"), ("teelab-tshirt-n", "from-torch")):
+    # The graph runs at one size, so the shipped file's parts crops (at another) stay out of
+    # it: the ONNX file finds parts on the whole image, as the checkpoint does with crops off.
+    assert "parts_crops_imgsz" not in json.loads(exported.with_suffix(".json").read_text())
+    for weights, out, extra in (("model.onnx", "from-onnx", []),
+                                ("teelab-tshirt-n", "from-torch", ["--parts-crops", "0"]),
+                                ("teelab-tshirt-n", "from-torch-crops", [])):
         code, stdout, stderr = teelab_here(capsys, "predict", "photos", "--weights", weights,
-                                           "--out", out, "--conf", "0.25", "--threads", "1", "--json")
+                                           "--out", out, "--conf", "0.25", "--threads", "1",
+                                           "--json", *extra)
         assert code == 0, stderr
         runs[out] = json.loads(stdout.splitlines()[-1])
     assert runs["from-onnx"]["images"] == 2
     assert runs["from-onnx"]["instances"] == runs["from-torch"]["instances"]
     assert runs["from-onnx"]["instances"]["state"] > 0
+    # With its crops the checkpoint finds the same garments and more parts.
+    crops = runs["from-torch-crops"]["instances"]
+    assert crops["state"] == runs["from-torch"]["instances"]["state"]
+    assert crops["parts"] > runs["from-torch"]["instances"]["parts"]
 
 
 def _one_line_error(capsys, *args: str) -> str:
