@@ -13,16 +13,19 @@ crops find more collars, the whole image more sleeves and halves (MODEL_CARD, "P
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
+from typing import Any
 
-import numpy as np
 from pycocotools import mask as mask_utils
 
-if TYPE_CHECKING:
-    from model.predictor import Instance
+from model.data.crop_window import CROP_MARGIN, crop_window
 
-# Each side of a garment's box grows by this share of the box, so the crop shows its edge.
-CROP_MARGIN = 0.15
+__all__ = ["CROP_MARGIN", "crop_window", "garments_to_crop", "merge_views", "to_image"]
+
+# A predicted instance (:class:`model.predictor.Instance`); only its ``score``,
+# ``class_name``, ``class_id``, ``box``, ``rle``, ``margin`` and ``mask_crop`` are read here,
+# and this module must not import the Predictor that imports it.
+Instance = Any
+
 # Garments scoring under this get no crop: the display threshold, since a crop costs a
 # forward pass and scoring settings keep up to 100 garments an image.
 GARMENT_FLOOR = 0.25
@@ -36,20 +39,6 @@ NO_PARTS = ("table",)
 # A part of one class whose mask overlaps a better one of that class more than this, from
 # either view, is the same part found twice.
 SAME_PART_IOU = 0.5
-
-
-def crop_window(box, margin: float, width: int, height: int) -> tuple[int, int, int, int] | None:
-    """The (x0, y0, x1, y1) pixel window around ``box`` (x1, y1, x2, y2) grown by ``margin``
-    of its size on each side and clipped to the image (``width`` / ``height`` 0: unknown, not
-    clipped there); None when under 2 pixels either way."""
-    x1, y1, x2, y2 = (float(v) for v in box)
-    dx, dy = (x2 - x1) * margin, (y2 - y1) * margin
-    left, top = max(0, int(np.floor(x1 - dx))), max(0, int(np.floor(y1 - dy)))
-    right = min(width or int(np.ceil(x2 + dx)), int(np.ceil(x2 + dx)))
-    bottom = min(height or int(np.ceil(y2 + dy)), int(np.ceil(y2 + dy)))
-    if right - left < 2 or bottom - top < 2:
-        return None
-    return left, top, right, bottom
 
 
 def garments_to_crop(garments: list[Instance], floor: float = GARMENT_FLOOR,
@@ -74,14 +63,12 @@ def garments_to_crop(garments: list[Instance], floor: float = GARMENT_FLOOR,
 def to_image(part: Instance, window: tuple[int, int, int, int], shape: tuple[int, int]) -> Instance:
     """A part found in the crop ``window`` (x0, y0, x1, y1) as an instance of the whole
     image of ``shape`` (h, w): its box moved by the window's corner, its mask placed there."""
-    from model.predictor import Instance
-
     x0, y0 = window[0], window[1]
     x1, y1, x2, y2 = part.box
     crop = part.mask_crop
     placed = dataclasses.replace(crop, row0=crop.row0 + y0, col0=crop.col0 + x0, shape=tuple(shape))
-    return Instance(class_id=part.class_id, class_name=part.class_name, score=part.score,
-                    box=(x1 + x0, y1 + y0, x2 + x0, y2 + y0), crop=placed, margin=part.margin)
+    return type(part)(class_id=part.class_id, class_name=part.class_name, score=part.score,
+                      box=(x1 + x0, y1 + y0, x2 + x0, y2 + y0), crop=placed, margin=part.margin)
 
 
 def merge_views(parts: list[Instance], limit: int, same_iou: float = SAME_PART_IOU) -> list[Instance]:

@@ -40,11 +40,11 @@ from model.data.augment import (
     scale_shift,
     warp_image,
 )
+from model.data.crop_window import CROP_MARGIN, crop_window
 from model.data.data_index import IndexedImage, garment_boxes, index_dataset, warn_skipped
 from model.data.label_geometry import place_labels
 from model.data.letterbox import PAD_VALUE, letterbox_bgr
 from model.net.tasks import TaskSpec
-from model.parts_crops import CROP_MARGIN, crop_window
 
 MASK_RATIO = 4
 
