@@ -131,6 +131,9 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parts-crops", type=non_negative_int, default=None, metavar="N",
                    help="find parts on a crop of each garment at N px (0: on the whole image; "
                         "default: the checkpoint's)")
+    p.add_argument("--flip", action=argparse.BooleanOptionalAction, default=None,
+                   help="also predict on the mirror image and average the two views "
+                        "(twice the forward passes; default: the checkpoint's)")
 
 
 def predictor_from_args(args: argparse.Namespace):
@@ -141,7 +144,8 @@ def predictor_from_args(args: argparse.Namespace):
 
     apply_thread_policy(args.threads)
     predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
-                          iou=args.iou, max_det=args.max_det, parts_crops=args.parts_crops)
+                          iou=args.iou, max_det=args.max_det, parts_crops=args.parts_crops,
+                          flip=args.flip)
     missing = [t for t in (args.tasks or []) if t not in predictor.specs]
     if missing:
         raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "

@@ -71,6 +71,13 @@ def parts_crop_size(meta: dict) -> int:
     return int(meta.get("parts_crops_imgsz") or 0)
 
 
+def inference_flip(meta: dict) -> bool:
+    """Whether a checkpoint predicts on each image and its mirror image unless told
+    otherwise: its ``predict_flip`` (``python -m model.ship --predict-flip``; see
+    :mod:`model.flip_views`); ``read_meta`` refuses a value that is not true or false."""
+    return meta.get("predict_flip") is True
+
+
 def inference_size_problem(size: object) -> str | None:
     """Why ``size`` cannot be a ``predict_imgsz``, or None."""
     if type(size) is not int or not 32 <= size <= 8192 or size % 32:
@@ -83,7 +90,8 @@ def carried_inference_settings(parent: dict, imgsz: int, parts_crops: bool = Tru
     chosen for it on a tuning set: ``predict_imgsz`` and ``parts_crops_imgsz`` where it trained
     at the parent's size (garments then keep their scale; crops only where it trained on
     crops, ``parts_crops``), so that otherwise it predicts at the size it trained at; and
-    ``predict_iou`` always (how close two garments of a pile lie does not change)."""
+    ``predict_iou`` and ``predict_flip`` always (how close two garments of a pile lie, and
+    that a mirrored shirt is still a shirt, do not change)."""
     kept = {}
     same_size = parent.get("imgsz") == imgsz
     if parent.get("predict_imgsz") and same_size:
@@ -92,6 +100,8 @@ def carried_inference_settings(parent: dict, imgsz: int, parts_crops: bool = Tru
         kept["parts_crops_imgsz"] = parent["parts_crops_imgsz"]
     if parent.get("predict_iou") is not None:
         kept["predict_iou"] = parent["predict_iou"]
+    if inference_flip(parent):
+        kept["predict_flip"] = True
     return kept
 
 
@@ -191,6 +201,8 @@ def _meta_problem(meta: dict) -> str | None:
     for key, problem_of in (("predict_iou", iou_problem), ("parts_crops_imgsz", inference_size_problem)):
         if meta.get(key) is not None and problem_of(meta[key]):
             return f"{key}: {problem_of(meta[key])}"
+    if meta.get("predict_flip") is not None and type(meta["predict_flip"]) is not bool:
+        return f"predict_flip {meta['predict_flip']!r:.20} is not true or false"
     try:
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})

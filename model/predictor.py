@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from common.errors import TeelabError
 from model.data.letterbox import boxes_to_original, letterbox, points_to_original
+from model.flip_views import merge_outputs
 from model.mask_crops import MaskCrop, largest_outline
 from model.net.fuse import inference_input, inference_model
 from model.net.tasks import TaskSpec
@@ -138,12 +139,16 @@ class Predictor:
     this size (the seed paper's cropped mode, :mod:`model.parts_crops`), and merge them with
     the whole image's; 0 turns it off; None (the default) takes the checkpoint's
     ``parts_crops_imgsz``.
+    ``flip``: also run the mirror image and average the two views before NMS
+    (:mod:`model.flip_views`; twice the whole-image forward passes, parts crops run once);
+    None (the default) takes the checkpoint's ``predict_flip``.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
                  imgsz: int | None = None, conf: float = 0.25, iou: float | None = None,
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
-                 shared_shapes: bool = True, parts_crops: int | None = None) -> None:
+                 shared_shapes: bool = True, parts_crops: int | None = None,
+                 flip: bool | None = None) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
         onnx = not given and Path(checkpoint_or_model).suffix == ".onnx"
@@ -156,7 +161,7 @@ class Predictor:
         else:
             from model.checkpoint import load_checkpoint
             model, meta = load_checkpoint(checkpoint_or_model)
-        from model.checkpoint import inference_iou, inference_size
+        from model.checkpoint import inference_flip, inference_iou, inference_size
         # An ONNX graph has the one size it was exported at.
         default = inference_size(meta) if meta and not onnx else getattr(model, "imgsz", None)
         self.imgsz = int(imgsz or default or 640)
@@ -177,6 +182,7 @@ class Predictor:
         groups = getattr(model, "shared_geometry", []) if shared_shapes else []
         self.follows = {task: group[0] for group in groups for task in group[1:]}
         self.parts_crops = self._crop_size(parts_crops)
+        self.flip = inference_flip(meta) if flip is None else bool(flip)
 
     def _crop_size(self, asked: int | None) -> int:
         """The cropped parts mode's input size, 0 where it is off or cannot apply."""
@@ -246,6 +252,10 @@ class Predictor:
             if hook is not None:
                 hook.remove()
         with torch.inference_mode():
+            if self.flip:
+                mirror = inference_input(inputs.flip(-1), self.device)
+                mirrors = self.model(mirror, tasks=tasks) if tasks else self.model(mirror)
+                outputs = merge_outputs(outputs, mirrors, *inputs.shape[-2:])
             per_image = [ReviewPrediction({}, pooled[0][i].cpu().numpy() if pooled else None)
                          for i in range(len(images))]
             kept_by_task = self._select(outputs, conf)

@@ -1,4 +1,4 @@
-"""``python -m model.ship SRC DST [--predict-imgsz N] [--predict-iou X] [--parts-crops N]``: a float16
+"""``python -m model.ship SRC DST [--predict-imgsz N] [--predict-iou X] [--parts-crops N] [--predict-flip]``: a float16
 copy of a checkpoint, for shipping.
 
 Loading turns float16 weights back into float32, so the copy predicts like the source
@@ -7,7 +7,8 @@ up to float16 rounding; its JSON keeps the source's metadata and names it as par
 tuning set; see :func:`model.checkpoint.inference_size`), ``--predict-iou`` its default NMS
 IoU threshold (:func:`model.checkpoint.inference_iou`). ``--parts-crops`` records the size
 at which it finds parts on crops of each garment (:mod:`model.parts_crops`; 0: on the whole
-image).
+image). ``--predict-flip`` makes it average each image with its mirror image by default
+(:mod:`model.flip_views`; ``--no-predict-flip`` clears that).
 """
 
 from __future__ import annotations
@@ -24,12 +25,13 @@ from model.checkpoint import (
     save_checkpoint,
 )
 
-KEEP = ("imgsz", "predict_imgsz", "predict_iou", "parts_crops_imgsz", "parts_convention", "data", "metrics",
+KEEP = ("imgsz", "predict_imgsz", "predict_iou", "parts_crops_imgsz", "predict_flip", "parts_convention", "data", "metrics",
         "train", "epoch")
 
 
 def ship(source: Path, target: Path, predict_imgsz: int | None = None,
-         parts_crops: int | None = None, predict_iou: float | None = None) -> Path:
+         parts_crops: int | None = None, predict_iou: float | None = None,
+         predict_flip: bool | None = None) -> Path:
     problem = predict_imgsz is not None and inference_size_problem(predict_imgsz)
     problem = problem or (bool(parts_crops) and inference_size_problem(parts_crops))
     problem = problem or (predict_iou is not None and iou_problem(predict_iou))
@@ -45,6 +47,9 @@ def ship(source: Path, target: Path, predict_imgsz: int | None = None,
     if parts_crops is not None:
         extra.pop("parts_crops_imgsz", None)
         extra.update({"parts_crops_imgsz": parts_crops} if parts_crops else {})
+    if predict_flip is not None:
+        extra.pop("predict_flip", None)
+        extra.update({"predict_flip": True} if predict_flip else {})
     weights, _ = save_checkpoint(model, target, {**extra, "parent": str(source)}, half=True)
     return weights
 
@@ -59,9 +64,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="NMS IoU threshold the copy predicts with by default (0 < X <= 1)")
     parser.add_argument("--parts-crops", type=int, default=None, metavar="N",
                         help="find parts on a crop of each garment at N px by default (0: on the whole image)")
+    parser.add_argument("--predict-flip", action=argparse.BooleanOptionalAction, default=None,
+                        help="average each image with its mirror image by default (twice the forward passes)")
     args = parser.parse_args(argv)
     try:
-        weights = ship(args.source, args.target, args.predict_imgsz, args.parts_crops, args.predict_iou)
+        weights = ship(args.source, args.target, args.predict_imgsz, args.parts_crops, args.predict_iou,
+                       args.predict_flip)
     except TeelabError as exc:
         parser.error(str(exc))
     print(f"{weights} ({weights.stat().st_size / 1e6:.1f} MB)")

@@ -132,12 +132,31 @@ def test_a_chosen_nms_iou_is_the_predictors_default_ships_and_is_checked(model, 
             read_meta(tmp_path / "m")
 
 
+def test_the_flip_setting_ships_is_the_predictors_default_and_is_checked(model, tmp_path, capsys):
+    save_checkpoint(model, tmp_path / "trained", {"imgsz": 64})
+    assert Predictor(tmp_path / "trained").flip is False  # none chosen
+    assert ship_main([str(tmp_path / "trained"), str(tmp_path / "ship"), "--predict-flip"]) == 0
+    assert read_meta(tmp_path / "ship")["predict_flip"] is True
+    assert Predictor(tmp_path / "ship").flip is True
+    assert Predictor(tmp_path / "ship", flip=False).flip is False  # asked for: what was asked
+    assert ship_main([str(tmp_path / "ship"), str(tmp_path / "again")]) == 0
+    assert read_meta(tmp_path / "again")["predict_flip"] is True  # a copy of a copy keeps it
+    assert ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-predict-flip"]) == 0
+    assert "predict_flip" not in read_meta(tmp_path / "off")
+    for bad in ("yes", 1, 0.0):
+        save_checkpoint(model, tmp_path / "m", {"imgsz": 64, "predict_flip": bad})
+        with pytest.raises(TeelabError, match="predict_flip .* is not true or false"):
+            read_meta(tmp_path / "m")
+
+
 def test_a_fine_tuned_model_keeps_the_settings_chosen_for_its_parent():
     from model.checkpoint import carried_inference_settings
 
     parent = {"imgsz": 320, "predict_imgsz": 384, "predict_iou": 0.5, "parts_crops_imgsz": 320}
     assert carried_inference_settings(parent, 320) == {
         "predict_imgsz": 384, "predict_iou": 0.5, "parts_crops_imgsz": 320}
+    # The flip carries at any size, as the IoU does.
+    assert carried_inference_settings({**parent, "predict_flip": True}, 256) == {"predict_iou": 0.5, "predict_flip": True}
     # At another size only the NMS IoU carries; without crops in training, no crops.
     assert carried_inference_settings(parent, 256) == {"predict_iou": 0.5}
     assert carried_inference_settings(parent, 320, parts_crops=False) == {
