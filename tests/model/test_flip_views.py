@@ -1,5 +1,6 @@
-"""Test-time flip: the mirror image's detections come back to the original's boxes and
-pixels, and NMS keeps the better view of each garment."""
+"""Test-time flip: each anchor is averaged with the anchor at its mirror position, the
+mirror image's boxes and mask pixels come back to the original's, and a garment gets the
+mean of the two views' scores."""
 
 import numpy as np
 import pytest
