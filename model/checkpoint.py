@@ -4,7 +4,8 @@ The JSON holds ``tasks`` (TaskSpec JSON, each with its ``head`` variant), ``scal
 ``head``, ``shared_geometry`` (the groups of tasks that share one instance branch, e.g.
 ``[["state", "layer"]]``; none when absent), ``imgsz`` (the size it trained at),
 ``predict_imgsz`` (optional: the size it predicts best at, see :func:`inference_size`),
-``parts_convention``, ``data``, ``metrics``, ``parent`` and ``created``; :func:`load_checkpoint`
+``parts_convention``, ``data``, ``metrics``, ``parent`` and ``created``, and ``state_crops``
+where the model has a state head on crops (:mod:`model.net.state_crops`); :func:`load_checkpoint`
 rebuilds the model from it and refuses weights whose names or shapes do not fit, naming them.
 """
 
@@ -24,6 +25,7 @@ from model.net.backbone import build_backbone
 from model.net.build import build_branches
 from model.net.multitask import MultiTaskModel
 from model.net.shared_geometry import check_groups
+from model.net.state_crops import build_state_crops_head
 from model.net.tasks import TaskSpec
 
 FORMAT = "teelab-checkpoint/1"
@@ -140,6 +142,11 @@ def save_checkpoint(model: MultiTaskModel, path: str | Path, meta: dict | None =
         "dtype": "float16" if half else "float32",
         **meta,
     }
+    # The head on crops is part of the weights, so the JSON says it from the model alone.
+    document.pop("state_crops", None)
+    head = getattr(model, "state_crops", None)
+    if head is not None:
+        document["state_crops"] = head.to_json()
     write_json_atomic(json_path, document)
     return weights_path, json_path
 
@@ -204,6 +211,8 @@ def _meta_problem(meta: dict) -> str | None:
     if meta.get("predict_flip") is not None and type(meta["predict_flip"]) is not bool:
         return f"predict_flip {meta['predict_flip']!r:.20} is not true or false"
     try:
+        if meta.get("state_crops") is not None:
+            build_state_crops_head(meta["state_crops"])
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})
     except TeelabError as exc:
@@ -224,8 +233,10 @@ def model_from_meta(meta: dict) -> MultiTaskModel:
     specs = task_specs(meta)
     heads = {spec.name: task.get("head", meta["head"])
              for spec, task in zip(specs, meta["tasks"], strict=True)}
+    state_crops = build_state_crops_head(meta["state_crops"]) if meta.get("state_crops") else None
     return MultiTaskModel(backbone, build_branches(specs, backbone.scale, backbone.out_channels,
-                                                   heads, meta.get("shared_geometry", [])))
+                                                   heads, meta.get("shared_geometry", [])),
+                          state_crops=state_crops)
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",

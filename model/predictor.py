@@ -25,6 +25,7 @@ from model.postprocess import (
     detections_at,
     select_detections,
 )
+from model.state_crops import pooled_features, relabel, shape_features, window_of
 
 
 class Instance:
@@ -142,13 +143,16 @@ class Predictor:
     ``flip``: also run the mirror image and average the two views before NMS
     (:mod:`model.flip_views`; twice the whole-image forward passes, parts crops run once);
     None (the default) takes the checkpoint's ``predict_flip``.
+    ``state_crops``: read each garment's state again from its crop, where the model has a
+    state head on crops (:mod:`model.state_crops`); None (the default) and True: where it has
+    one; False: the whole image's state.
     """
 
     def __init__(self, checkpoint_or_model: str | Path | torch.nn.Module, device: str = "cpu",
                  imgsz: int | None = None, conf: float = 0.25, iou: float | None = None,
                  max_det: int = 300, batch_size: int = 8, agnostic: bool = False,
                  shared_shapes: bool = True, parts_crops: int | None = None,
-                 flip: bool | None = None) -> None:
+                 flip: bool | None = None, state_crops: bool | None = None) -> None:
         meta: dict = {}
         given = isinstance(checkpoint_or_model, torch.nn.Module)
         onnx = not given and Path(checkpoint_or_model).suffix == ".onnx"
@@ -183,6 +187,12 @@ class Predictor:
         self.follows = {task: group[0] for group in groups for task in group[1:]}
         self.parts_crops = self._crop_size(parts_crops)
         self.flip = inference_flip(meta) if flip is None else bool(flip)
+        head = getattr(self.model, "state_crops", None)
+        if state_crops and head is None:
+            raise TeelabError("state crops: this model has no state head on crops "
+                              "(python -m model.train.state_crops adds one)")
+        usable = head is not None and state_crops is not False and GARMENT_TASK in self.specs
+        self.state_head = head if usable else None
 
     def _crop_size(self, asked: int | None) -> int:
         """The cropped parts mode's input size, 0 where it is off or cannot apply."""
@@ -236,6 +246,7 @@ class Predictor:
         prepared = [letterbox(image, self.imgsz) for image in images]
         inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
         cropped = bool(self.parts_crops) and (tasks is None or PARTS_TASK in tasks)
+        restated = self.state_head is not None and (tasks is None or GARMENT_TASK in tasks)
         asked = tasks
         if cropped and tasks is not None and GARMENT_TASK not in tasks:
             tasks = [*tasks, GARMENT_TASK]  # the garments say where to crop
@@ -280,21 +291,30 @@ class Predictor:
                     per_image[i].instances[task] = self._instances(
                         self.specs[task], detections, proto, images[i].shape[:2], ratio, pad,
                         review)
+        if restated and cropped and self.state_head.imgsz == self.parts_crops:
+            self._from_crops(images, per_image, review, self.parts_crops, parts=True, states=True)
+        else:
+            if cropped:
+                self._from_crops(images, per_image, review, self.parts_crops, parts=True, states=False)
+            if restated:
+                self._from_crops(images, per_image, review, self.state_head.imgsz, parts=False, states=True)
         if cropped:
-            self._parts_from_crops(images, per_image, review)
             if asked is not None and GARMENT_TASK not in asked:
                 for prediction in per_image:
                     prediction.instances.pop(GARMENT_TASK)
                     prediction.low_confidence.pop(GARMENT_TASK, None)
         return per_image
 
-    def _parts_from_crops(self, images: list[np.ndarray], per_image: list[ReviewPrediction],
-                          review: bool) -> None:
-        """Adds to each image's ``parts`` those found on crops of its garments and merges the
-        two views (:func:`~model.parts_crops.merge_views`), best first, at most ``max_det``; a
-        part keeps the score it has in its view. In review, ``low_confidence`` also counts the
-        crops' detections just under ``conf``."""
-        spec, size = self.specs[PARTS_TASK], self.parts_crops
+    def _from_crops(self, images: list[np.ndarray], per_image: list[ReviewPrediction], review: bool,
+                    size: int, parts: bool, states: bool) -> None:
+        """Reads a crop of each garment (:func:`~model.parts_crops.garments_to_crop`) at ``size``.
+
+        ``parts``: adds to each image's ``parts`` those found on the crops and merges the two
+        views (:func:`~model.parts_crops.merge_views`), best first, at most ``max_det``; a
+        part keeps the score it has in its view. In review, ``low_confidence`` also counts
+        the crops' detections just under ``conf``.
+        ``states``: the state head on crops gives each cropped garment its state
+        (:func:`~model.state_crops.relabel`), and the other likely states as alternatives."""
         conf = min(self.conf, LOW_CONF) if review else self.conf
         jobs = []
         for i, (image, prediction) in enumerate(zip(images, per_image, strict=True)):
@@ -302,27 +322,51 @@ class Predictor:
             for garment in garments_to_crop(prediction.instances.get(GARMENT_TASK, [])):
                 window = crop_window(garment.box, CROP_MARGIN, width, height)
                 if window is not None:
-                    jobs.append((i, window))
+                    jobs.append((i, window, garment))
         for start in range(0, len(jobs), self.batch_size):
             chunk = jobs[start:start + self.batch_size]
-            prepared = [letterbox(images[i][y0:y1, x0:x1], size) for i, (x0, y0, x1, y1) in chunk]
+            prepared = [letterbox(images[i][y0:y1, x0:x1], size) for i, (x0, y0, x1, y1), _ in chunk]
             inputs = inference_input(torch.from_numpy(np.stack([p[0] for p in prepared])), self.device)
             with torch.inference_mode():
-                output = self.model(inputs, tasks=[PARTS_TASK])[PARTS_TASK]
-                kept = select_detections(output, conf, self.iou, self.max_det, self.agnostic)
-                for k, ((i, window), detections) in enumerate(zip(chunk, kept, strict=True)):
-                    if review:
-                        sure = detections.scores > self.conf
-                        per_image[i].low_confidence[PARTS_TASK] += int((~sure).sum())
-                        detections = _subset(detections, sure)
-                    _, ratio, pad = prepared[k]
-                    crop_shape = (window[3] - window[1], window[2] - window[0])
-                    found = self._instances(spec, detections, output["proto"][k], crop_shape,
-                                            ratio, pad, review, input_size=size)
-                    per_image[i].instances[PARTS_TASK] += [
-                        to_image(part, window, images[i].shape[:2]) for part in found]
+                if states:
+                    features = self.model.backbone(inputs)
+                    self._restate(chunk, features, images, per_image)
+                if parts:
+                    output = (self.model.heads(features, [PARTS_TASK]) if states
+                              else self.model(inputs, tasks=[PARTS_TASK]))[PARTS_TASK]
+                    self._add_crop_parts(chunk, output, prepared, per_image, images, review, conf, size)
         for prediction in per_image:
-            prediction.instances[PARTS_TASK] = merge_views(prediction.instances[PARTS_TASK], self.max_det)
+            if parts:
+                prediction.instances[PARTS_TASK] = merge_views(prediction.instances[PARTS_TASK], self.max_det)
+            if states and GARMENT_TASK in prediction.instances:
+                prediction.instances[GARMENT_TASK].sort(key=lambda instance: -instance.score)
+
+    def _restate(self, chunk: list, features: tuple[torch.Tensor, ...], images: list[np.ndarray],
+                 per_image: list[ReviewPrediction]) -> None:
+        shapes = np.stack([shape_features(window_of(garment.mask_crop, window), garment.box,
+                                          images[i].shape[:2]) for i, window, garment in chunk])
+        inputs = torch.cat([pooled_features(features), torch.from_numpy(shapes).to(self.device)], 1)
+        probabilities = self.state_head(inputs).softmax(1).cpu().numpy()
+        classes = tuple(self.specs[GARMENT_TASK].classes)
+        for (i, _, garment), reading in zip(chunk, probabilities, strict=True):
+            per_image[i].instances[GARMENT_TASK] += relabel(garment, reading, self.state_head.classes,
+                                                            classes, self.conf)
+
+    def _add_crop_parts(self, chunk: list, output: dict, prepared: list, per_image: list[ReviewPrediction],
+                        images: list[np.ndarray], review: bool, conf: float, size: int) -> None:
+        spec = self.specs[PARTS_TASK]
+        kept = select_detections(output, conf, self.iou, self.max_det, self.agnostic)
+        for k, ((i, window, _), detections) in enumerate(zip(chunk, kept, strict=True)):
+            if review:
+                sure = detections.scores > self.conf
+                per_image[i].low_confidence[PARTS_TASK] += int((~sure).sum())
+                detections = _subset(detections, sure)
+            _, ratio, pad = prepared[k]
+            crop_shape = (window[3] - window[1], window[2] - window[0])
+            found = self._instances(spec, detections, output["proto"][k], crop_shape,
+                                    ratio, pad, review, input_size=size)
+            per_image[i].instances[PARTS_TASK] += [
+                to_image(part, window, images[i].shape[:2]) for part in found]
 
     def _select(self, outputs: dict[str, dict], conf: float) -> dict[str, list[Detections]]:
         """Per task, each image's detections. Tasks that share one instance branch keep the

@@ -25,7 +25,8 @@ from model.checkpoint import (
     save_checkpoint,
 )
 
-KEEP = ("imgsz", "predict_imgsz", "predict_iou", "parts_crops_imgsz", "predict_flip", "parts_convention", "data", "metrics",
+KEEP = ("imgsz", "predict_imgsz", "predict_iou", "parts_crops_imgsz", "predict_flip", "state_crops_fit",
+        "parts_convention", "data", "metrics",
         "train", "epoch")
 
 

@@ -68,7 +68,7 @@ def _ground_truth(doc: dict, split: str | None, files: set[str] | None) -> dict:
         ann = dict(ann)
         ann.setdefault("iscrowd", 0)
         seg = ann.get("segmentation")
-        rle = _to_rle(seg, *sizes[ann["image_id"]]) if seg else None
+        rle = segmentation_rle(seg, *sizes[ann["image_id"]]) if seg else None
         if "bbox" not in ann and rle is not None:
             ann["bbox"] = mask_utils.toBbox(rle).tolist()
         if "area" not in ann:
@@ -78,7 +78,7 @@ def _ground_truth(doc: dict, split: str | None, files: set[str] | None) -> dict:
             "categories": doc.get("categories", [])}
 
 
-def _to_rle(segmentation, height: int, width: int) -> dict:
+def segmentation_rle(segmentation, height: int, width: int) -> dict:
     """Polygons, uncompressed or compressed RLE -> one compressed RLE of an ``height x width`` image."""
     if isinstance(segmentation, dict):
         if isinstance(segmentation.get("counts"), list):
@@ -119,7 +119,7 @@ def _results(pred_doc: dict, gt: dict, where: str) -> dict[str, list[dict]]:
         base = {"image_id": target["id"], "category_id": category, "score": float(ann["score"])}
         rle = None
         if ann.get("segmentation"):
-            rle = _to_rle(ann["segmentation"], target["height"], target["width"])
+            rle = segmentation_rle(ann["segmentation"], target["height"], target["width"])
             if list(rle["size"]) != [target["height"], target["width"]]:
                 raise TeelabError(f"{where}: annotation {ann.get('id')} has a mask of size "
                                   f"{rle['size']} on a {target['height']}x{target['width']} image")
@@ -197,7 +197,7 @@ def _garment_scores(gt: dict, results: dict[str, list[dict]], iou_types: Sequenc
     if "segm" in iou_types:
         sizes = {img["id"]: (img["height"], img["width"]) for img in gt["images"]}
         scores["recall_by_occlusion"] = occlusion_eval.recall_by_occlusion(
-            gt, results["segm"], lambda ann: _to_rle(ann["segmentation"], *sizes[ann["image_id"]]))
+            gt, results["segm"], lambda ann: segmentation_rle(ann["segmentation"], *sizes[ann["image_id"]]))
         scores["recall_conf"] = occlusion_eval.RECALL_CONF
     return scores
 
@@ -260,7 +260,7 @@ def _instance_annotation(inst, task_type: str, height: int, width: int) -> dict:
         elif polygon is not None and len(polygon) >= 3:
             flat = [float(v) for v in np.asarray(polygon, dtype=np.float64).reshape(-1)]
             ann["segmentation"] = [flat]
-            ann["area"] = float(mask_utils.area(_to_rle([flat], height, width)))
+            ann["area"] = float(mask_utils.area(segmentation_rle([flat], height, width)))
     keypoints = getattr(inst, "keypoints", None)
     if keypoints is not None:
         ann["keypoints"] = [float(v) for v in np.asarray(keypoints).reshape(-1)]

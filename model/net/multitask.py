@@ -16,6 +16,7 @@ from model.net.anchors import STRIDES
 from model.net.backbone import Backbone
 from model.net.heads import Detect
 from model.net.neck import PANNeck
+from model.net.state_crops import CropStateHead
 from model.net.tasks import TaskSpec
 
 
@@ -53,10 +54,13 @@ class MultiTaskModel(nn.Module):
 
     strides = STRIDES
 
-    def __init__(self, backbone: Backbone, tasks: nn.ModuleDict) -> None:
+    def __init__(self, backbone: Backbone, tasks: nn.ModuleDict,
+                 state_crops: CropStateHead | None = None) -> None:
         super().__init__()
         self.backbone = backbone
         self.tasks = tasks
+        # Not run by forward: the Predictor feeds it crops' pooled backbone features.
+        self.state_crops = state_crops
 
     @property
     def specs(self) -> dict[str, TaskSpec]:
@@ -93,7 +97,11 @@ class MultiTaskModel(nn.Module):
         if unknown:
             raise TeelabError(f"model has no task {', '.join(unknown)}; "
                               f"it has {', '.join(specs)}")
-        features = self.backbone(images)
+        return self.heads(self.backbone(images), names)
+
+    def heads(self, features: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+              names: list[str]) -> dict:
+        """The head outputs of the tasks ``names`` on backbone ``features`` already computed."""
         outputs = {}
         for branch in self.tasks.values():
             wanted = [name for name in branch.specs if name in names]

@@ -234,6 +234,10 @@ def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
         return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
                            shared_geometry=config.shared_geometry), None, {}
     model, meta = load_checkpoint(config.weights)
+    if not config.freeze_backbone:
+        # The state head on crops reads the backbone's features; a backbone that trains on
+        # moves them, so the run starts without it (python -m model.train.state_crops refits one).
+        model.state_crops = None
     for name in wanted:
         if name not in model.specs:
             add_task(model, folder_specs[name])
