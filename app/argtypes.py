@@ -134,6 +134,9 @@ def add_prediction_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flip", action=argparse.BooleanOptionalAction, default=None,
                    help="also predict on the mirror image and average the two views "
                         "(twice the forward passes; default: the checkpoint's)")
+    p.add_argument("--state-crops", action=argparse.BooleanOptionalAction, default=None,
+                   help="read each garment's state again from its crop, where the checkpoint has "
+                        "a state head on crops (default: where it has one)")
 
 
 def predictor_from_args(args: argparse.Namespace):
@@ -145,7 +148,7 @@ def predictor_from_args(args: argparse.Namespace):
     apply_thread_policy(args.threads)
     predictor = Predictor(args.weights, device=args.device, imgsz=args.imgsz, conf=args.conf,
                           iou=args.iou, max_det=args.max_det, parts_crops=args.parts_crops,
-                          flip=args.flip)
+                          flip=args.flip, state_crops=args.state_crops)
     missing = [t for t in (args.tasks or []) if t not in predictor.specs]
     if missing:
         raise TeelabError(f"{args.weights}: the checkpoint has no task {', '.join(missing)} "

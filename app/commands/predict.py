@@ -86,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         "weights": str(args.weights), "imgsz": predictor.imgsz, "conf": args.conf,
         "iou": predictor.iou, "max_det": args.max_det, "parts_crops": predictor.parts_crops,
         "flip": predictor.flip,
+        "state_crops": predictor.state_head is not None,
         "source": str(folder)})
     skipped, elapsed = [], 0.0
     with data_warnings_on_stderr(), tqdm(total=len(paths), desc="predict", unit="img") as bar:

@@ -170,6 +170,11 @@ def test_the_fit_command_writes_a_checkpoint_that_predicts_with_its_head(tmp_pat
     assert meta["dtype"] == "float16"
     predictor = Predictor(tmp_path / "ck")
     assert predictor.state_head is not None
+    for flag, used in (([], True), (["--no-state-crops"], False)):
+        out = tmp_path / f"pred-{used}"
+        assert teelab(["predict", str(tmp_path / "scenes" / "images"), "--weights", str(tmp_path / "ck"),
+                       "--out", str(out), "--tasks", "state", *flag]) == 0
+        assert json.loads((out / "state.json").read_text())["info"]["state_crops"] is used
     # Fine-tuning the backbone drops the head (its features move); python -m model.ship keeps it.
     from model.ship import ship
     ship(tmp_path / "ck", tmp_path / "shipped")
