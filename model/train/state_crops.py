@@ -40,8 +40,9 @@ BATCH = 16  # crops per backbone pass
 
 
 def read_crops(model: nn.Module, folders: list[Path], split: str, classes: tuple[str, ...], size: int,
-               jitter: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(features (n, F), labels (n,)) of every true garment of ``classes`` in ``split``."""
+               jitter: float, seed: int, required: bool = True) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(features (n, F), labels (n,)) of every true garment of ``classes`` in ``split``; None
+    where there is none and it is not ``required``."""
     rng = np.random.default_rng(seed)
     jobs = []
     for folder in folders:
@@ -81,6 +82,8 @@ def read_crops(model: nn.Module, folders: list[Path], split: str, classes: tuple
             shapes = torch.from_numpy(np.stack([shape for _, shape, _ in chunk]))
             features.append(torch.cat([pooled, shapes], 1))
             labels += [label for _, _, label in chunk]
+    if not labels and not required:
+        return None
     if not labels:
         raise TeelabError(f"no {split} garments of {', '.join(classes)} in {', '.join(map(str, folders))}")
     return torch.cat(features), torch.tensor(labels)
@@ -142,13 +145,14 @@ def main(argv: list[str] | None = None) -> int:
             raise TeelabError(f"{args.weights}: no {TASK} task with two garment classes")
         reader = inference_model(model, torch.device("cpu"))
         train = read_crops(reader, folders, "train", classes, args.imgsz, args.jitter, args.seed)
-        val = read_crops(reader, folders, "val", classes, args.imgsz, 0.0, args.seed)
+        val = read_crops(reader, folders, "val", classes, args.imgsz, 0.0, args.seed, required=False)
         head = fit_head(*train, classes, hidden=args.hidden, epochs=args.epochs, imgsz=args.imgsz,
                         seed=args.seed)
-        scores = accuracy(head, *val)
+        scores = accuracy(head, *val) if val is not None else {}
         model.state_crops = head
         extra = {key: meta[key] for key in KEEP if key in meta}
-        fit = {"data": [str(f) for f in folders], "train_crops": len(train[1]), "val_crops": len(val[1]),
+        fit = {"data": [str(f) for f in folders], "train_crops": len(train[1]),
+               "val_crops": len(val[1]) if val is not None else 0,
                "val_accuracy": {k: round(v, 4) for k, v in scores.items()}, "epochs": args.epochs,
                "jitter": args.jitter, "seed": args.seed}
         weights, _ = save_checkpoint(model, args.out, {**extra, "parent": str(args.weights),
@@ -156,8 +160,9 @@ def main(argv: list[str] | None = None) -> int:
                                      half=meta.get("dtype") == "float16")
     except TeelabError as exc:
         parser.error(str(exc))
-    print(f"state crops head: {fit['train_crops']} train crops, val accuracy {scores['all']:.3f} "
-          f"({', '.join(f'{k} {v:.2f}' for k, v in scores.items() if k != 'all')}) -> {weights}")
+    measured = (f"val accuracy {scores['all']:.3f} ({', '.join(f'{k} {v:.2f}' for k, v in scores.items() if k != 'all')})"
+                if scores else "no val split, accuracy not measured")
+    print(f"state crops head: {fit['train_crops']} train crops, {measured} -> {weights}")
     return 0
 
 

@@ -5,7 +5,8 @@ The block is read from the card, so this test follows the card when it changes. 
 line is rewritten as follows, and only so:
 
 - a leading ``VAR=value`` (``OMP_NUM_THREADS=1``) goes into the command's environment;
-- every ``/tmp/...`` path moves under pytest's ``tmp_path``, also after ``TASK=`` (``--task-from``);
+- every ``/tmp/...`` path moves under pytest's ``tmp_path``, also after ``TASK=`` (``--task-from``)
+  and in a comma-separated list (``--data A,B``);
 - ``--epochs N`` becomes ``--epochs 1``, and ``--n N`` (scenes to draw) becomes ``--n 8``;
 - a ``--fresh RECIPE`` file is copied under ``tmp_path`` with its ``/tmp/...`` paths moved the
   same way and every part's ``n`` cut to 4;
@@ -85,6 +86,8 @@ class Rewriter:
         named = re.fullmatch(r"([A-Za-z_-]+)=(/tmp/.*)", word)  # --task-from parts=/tmp/...
         if named:
             return f"{named.group(1)}={self.path(named.group(2))}"
+        if word.startswith("/tmp/") and "," in word:  # --data A,B: a list of folders
+            return ",".join(self.path(part) for part in word.split(","))
         if word.startswith("/tmp/"):
             return str(self.tmp / word.removeprefix("/tmp/"))
         if word.rstrip("/") == PHOTO_SOURCE:
