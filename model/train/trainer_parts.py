@@ -206,10 +206,16 @@ def _initial_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
 
 
 def _fixed_prefixes(config, model: MultiTaskModel, wanted: list[str]) -> tuple[str, ...]:
-    """The backbone (with ``freeze_backbone``, its weights frozen here) and the branches
-    of tasks this run does not train: their weights never move."""
+    """The backbone (with ``freeze_backbone``, its weights frozen here), the branches of tasks
+    this run does not train and the state head on crops: their weights never move."""
     trained = {model.branch_name(task) for task in wanted}
     fixed = [f"tasks.{name}." for name in model.tasks if name not in trained]
+    if getattr(model, "state_crops", None) is not None:
+        # The state head on crops is fitted on its own (python -m model.train.state_crops),
+        # never by the loop: it goes through a fine-tune as it came. On a backbone that moved
+        # it still beats none (MODEL_CARD, "State on crops"); refitting it gains the rest.
+        model.state_crops.requires_grad_(False)
+        fixed.append("state_crops.")
     if config.freeze_backbone:
         if config.weights is None and not config.resume:
             raise TeelabError("--freeze-backbone needs --weights: a backbone that never "
@@ -234,10 +240,6 @@ def _starting_model(config, wanted: list[str], folder_specs: dict[str, TaskSpec]
         return build_model([folder_specs[t] for t in wanted], scale=config.scale, head=config.head,
                            shared_geometry=config.shared_geometry), None, {}
     model, meta = load_checkpoint(config.weights)
-    if not config.freeze_backbone:
-        # The state head on crops reads the backbone's features; a backbone that trains on
-        # moves them, so the run starts without it (python -m model.train.state_crops refits one).
-        model.state_crops = None
     for name in wanted:
         if name not in model.specs:
             add_task(model, folder_specs[name])

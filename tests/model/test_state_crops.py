@@ -170,12 +170,21 @@ def test_the_fit_command_writes_a_checkpoint_that_predicts_with_its_head(tmp_pat
     assert meta["dtype"] == "float16"
     predictor = Predictor(tmp_path / "ck")
     assert predictor.state_head is not None
+    # A fine-tune that trains the backbone carries the head as it came (it is fitted only here).
+    from model.train.loop import TrainConfig, train
+    result = train(TrainConfig(data=tmp_path / "scenes", weights=tmp_path / "ck", out=tmp_path / "tuned",
+                               imgsz=160, epochs=1, max_steps=2, batch=2, optimizer="sgd", lr=0.01,
+                               workers=0, threads=1, val_images=0, parts_crops=False))
+    tuned, _ = load_checkpoint(result.last)
+    before, _ = load_checkpoint(tmp_path / "ck")
+    assert not torch.equal(tuned.backbone.stem.conv.weight, before.backbone.stem.conv.weight)
+    for name, value in before.state_crops.state_dict().items():
+        assert torch.equal(tuned.state_crops.state_dict()[name], value), name
     for flag, used in (([], True), (["--no-state-crops"], False)):
         out = tmp_path / f"pred-{used}"
         assert teelab(["predict", str(tmp_path / "scenes" / "images"), "--weights", str(tmp_path / "ck"),
                        "--out", str(out), "--tasks", "state", *flag]) == 0
         assert json.loads((out / "state.json").read_text())["info"]["state_crops"] is used
-    # Fine-tuning the backbone drops the head (its features move); python -m model.ship keeps it.
     from model.ship import ship
     ship(tmp_path / "ck", tmp_path / "shipped")
     assert read_meta(tmp_path / "shipped")["state_crops"] == meta["state_crops"]
