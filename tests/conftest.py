@@ -18,15 +18,6 @@ prefer_passive_waiting()
 REPO = Path(__file__).resolve().parents[1]
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Modules holding a ``slow`` test run first, each module's tests kept together and in
-    order. The workers take modules in this order (``--dist loadscope``), so the minutes-long
-    ones start early and the short ones fill in behind them, instead of one worker starting a
-    long module near the end while the other idles."""
-    slow = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.nodeid.split("::")[0] not in slow)
-
-
 def run_teelab(*args: str, cwd: Path | None = None, timeout: float = 600,
                env: dict | None = None) -> subprocess.CompletedProcess:
     """Runs ``python -m app.cli ARGS`` and captures its output."""
