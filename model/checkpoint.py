@@ -25,8 +25,9 @@ from model.net.backbone import build_backbone
 from model.net.build import build_branches
 from model.net.multitask import MultiTaskModel
 from model.net.shared_geometry import check_groups
-from model.net.state_crops import build_state_crops_head
+from model.net.state_crops import build_state_crops_head, state_crops_problem
 from model.net.tasks import TaskSpec
+from model.state_crops import feature_count
 
 FORMAT = "teelab-checkpoint/1"
 _LISTED = 5  # how many mismatching names an error spells out
@@ -210,9 +211,9 @@ def _meta_problem(meta: dict) -> str | None:
             return f"{key}: {problem_of(meta[key])}"
     if meta.get("predict_flip") is not None and type(meta["predict_flip"]) is not bool:
         return f"predict_flip {meta['predict_flip']!r:.20} is not true or false"
+    if meta.get("state_crops") is not None and state_crops_problem(meta["state_crops"]):
+        return state_crops_problem(meta["state_crops"])
     try:
-        if meta.get("state_crops") is not None:
-            build_state_crops_head(meta["state_crops"])
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})
     except TeelabError as exc:
@@ -234,6 +235,9 @@ def model_from_meta(meta: dict) -> MultiTaskModel:
     heads = {spec.name: task.get("head", meta["head"])
              for spec, task in zip(specs, meta["tasks"], strict=True)}
     state_crops = build_state_crops_head(meta["state_crops"]) if meta.get("state_crops") else None
+    if state_crops is not None and state_crops.in_features != feature_count(backbone.out_channels):
+        raise TeelabError(f"state_crops reads {state_crops.in_features} features; a scale "
+                          f"{meta['scale']} backbone gives {feature_count(backbone.out_channels)}")
     return MultiTaskModel(backbone, build_branches(specs, backbone.scale, backbone.out_channels,
                                                    heads, meta.get("shared_geometry", [])),
                           state_crops=state_crops)

@@ -40,6 +40,18 @@ class MaskCrop:
         mask[self.row0:self.row0 + rows, self.col0:self.col0 + cols] = self.window
         return mask
 
+    def within(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """The (y1 - y0, x1 - x0) bool mask of the image window at columns x0:x1, rows y0:y1,
+        made from the window alone (what a garment's crop shows of its mask)."""
+        out = np.zeros((y1 - y0, x1 - x0), dtype=bool)
+        rows, cols = self.window.shape
+        top, left = max(self.row0, y0), max(self.col0, x0)
+        bottom, right = min(self.row0 + rows, y1), min(self.col0 + cols, x1)
+        if bottom > top and right > left:
+            out[top - y0:bottom - y0, left - x0:right - x0] = \
+                self.window[top - self.row0:bottom - self.row0, left - self.col0:right - self.col0]
+        return out
+
     def area(self) -> int:
         return int(np.count_nonzero(self.window))
 

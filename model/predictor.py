@@ -25,7 +25,7 @@ from model.postprocess import (
     detections_at,
     select_detections,
 )
-from model.state_crops import pooled_features, relabel, shape_features, window_of
+from model.state_crops import pooled_features, relabel, shape_features
 
 
 class Instance:
@@ -343,7 +343,7 @@ class Predictor:
 
     def _restate(self, chunk: list, features: tuple[torch.Tensor, ...], images: list[np.ndarray],
                  per_image: list[ReviewPrediction]) -> None:
-        shapes = np.stack([shape_features(window_of(garment.mask_crop, window), garment.box,
+        shapes = np.stack([shape_features(garment.mask_crop.within(*window), garment.box,
                                           images[i].shape[:2]) for i, window, garment in chunk])
         inputs = torch.cat([pooled_features(features), torch.from_numpy(shapes).to(self.device)], 1)
         probabilities = self.state_head(inputs).softmax(1).cpu().numpy()

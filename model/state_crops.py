@@ -28,6 +28,8 @@ import torch.nn.functional as F
 MASK_SIDE = 16
 # The deepest feature map is also averaged over a grid of this side.
 POOL_GRID = 2
+# What :func:`shape_features` gives: the thumbnail's pixels and three numbers of the box.
+SHAPE_FEATURES = MASK_SIDE * MASK_SIDE + 3
 # A state the head gives less than this probability is not proposed at all.
 ALTERNATIVE_FLOOR = 0.02
 # The other states a garment may be in are proposed too, at this share of their
@@ -39,6 +41,11 @@ ALTERNATIVE_SHARE = 0.25
 # A predicted instance (:class:`model.predictor.Instance`); this module must not import the
 # Predictor that imports it.
 Instance = Any
+
+
+def feature_count(out_channels: tuple[int, ...]) -> int:
+    """How many numbers the head reads of one garment, for a backbone of ``out_channels``."""
+    return 2 * sum(out_channels) + out_channels[-1] * POOL_GRID * POOL_GRID + SHAPE_FEATURES
 
 
 def pooled_features(features: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -64,23 +71,6 @@ def shape_features(window_mask: np.ndarray, box: tuple[float, float, float, floa
     shape = [np.log(width / height), np.sqrt(width * height / (image_shape[0] * image_shape[1])),
              area / (width * height)]
     return np.concatenate([thumb.ravel(), np.asarray(shape, np.float32)]).astype(np.float32)
-
-
-def shape_feature_count() -> int:
-    return MASK_SIDE * MASK_SIDE + 3
-
-
-def window_of(crop: Any, window: tuple[int, int, int, int]) -> np.ndarray:
-    """A :class:`model.mask_crops.MaskCrop` cut to ``window`` (x0, y0, x1, y1), as bool."""
-    x0, y0, x1, y1 = window
-    out = np.zeros((y1 - y0, x1 - x0), dtype=bool)
-    rows, cols = crop.window.shape
-    top, left = max(crop.row0, y0), max(crop.col0, x0)
-    bottom, right = min(crop.row0 + rows, y1), min(crop.col0 + cols, x1)
-    if bottom > top and right > left:
-        out[top - y0:bottom - y0, left - x0:right - x0] = \
-            crop.window[top - crop.row0:bottom - crop.row0, left - crop.col0:right - crop.col0]
-    return out
 
 
 def relabel(garment: Instance, probabilities: np.ndarray, head_classes: tuple[str, ...],

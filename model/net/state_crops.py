@@ -3,7 +3,7 @@
 The whole-image state head sees a garment of a pile at a tenth of the input's side, and
 confuses the folded states (MODEL_CARD, "State on crops"). This head reads each garment a
 second time, from the crop the cropped parts mode already cuts (:mod:`model.parts_crops`):
-the shared backbone's features of the crop, pooled (:func:`model.state_crops.crop_features`),
+the shared backbone's features of the crop, pooled (:func:`model.state_crops.pooled_features`),
 beside the garment's predicted mask at a small fixed size and its box's shape. It is two
 linear layers; it has no neck of its own, so it costs one small matrix product per garment
 on top of the crop's backbone pass.
@@ -48,20 +48,36 @@ class CropStateHead(nn.Module):
                 "hidden": self.hidden, "imgsz": self.imgsz}
 
 
-def build_state_crops_head(spec: object) -> CropStateHead:
-    """The head a checkpoint's ``state_crops`` entry describes; a malformed one fails in one
-    line (the JSON is untrusted)."""
+# Bounds for an entry read from a checkpoint's JSON (untrusted): the shipped head reads 2,179
+# numbers through 128 units; these keep a tampered entry from allocating more than 64 MB.
+MAX_IN_FEATURES, MAX_HIDDEN, MAX_CLASSES = 16384, 1024, 64
+
+
+def state_crops_problem(spec: object) -> str | None:
+    """What is wrong with a checkpoint's ``state_crops`` entry, or None; checked before any
+    layer is allocated."""
     if not isinstance(spec, dict):
-        raise TeelabError("state_crops is not an object")
-    in_features, hidden, imgsz = spec.get("in_features"), spec.get("hidden", 256), spec.get("imgsz", 320)
-    classes = spec.get("classes")
-    for name, value, low, high in (("in_features", in_features, 1, 65536), ("hidden", hidden, 1, 4096),
+        return "state_crops is not an object"
+    imgsz = spec.get("imgsz", 320)
+    for name, value, low, high in (("in_features", spec.get("in_features"), 1, MAX_IN_FEATURES),
+                                   ("hidden", spec.get("hidden", 256), 1, MAX_HIDDEN),
                                    ("imgsz", imgsz, 32, 8192)):
         if type(value) is not int or not low <= value <= high:
-            raise TeelabError(f"state_crops {name} {value!r:.20} is not a whole number from {low} to {high}")
+            return f"state_crops {name} {value!r:.20} is not a whole number from {low} to {high}"
     if imgsz % 32:
-        raise TeelabError(f"state_crops imgsz {imgsz} is not a multiple of 32")
-    if not (isinstance(classes, list) and len(classes) >= 2
+        return f"state_crops imgsz {imgsz} is not a multiple of 32"
+    classes = spec.get("classes")
+    if not (isinstance(classes, list) and 2 <= len(classes) <= MAX_CLASSES
             and all(isinstance(c, str) and c for c in classes)):
-        raise TeelabError("state_crops classes is not a list of class names")
-    return CropStateHead(in_features=in_features, classes=tuple(classes), hidden=hidden, imgsz=imgsz)
+        return f"state_crops classes is not a list of 2 to {MAX_CLASSES} class names"
+    return None
+
+
+def build_state_crops_head(spec: object) -> CropStateHead:
+    """The head a checkpoint's ``state_crops`` entry describes; a malformed one fails in one
+    line (:func:`state_crops_problem`)."""
+    problem = state_crops_problem(spec)
+    if problem:
+        raise TeelabError(problem)
+    return CropStateHead(in_features=spec["in_features"], classes=tuple(spec["classes"]),
+                         hidden=spec.get("hidden", 256), imgsz=spec.get("imgsz", 320))

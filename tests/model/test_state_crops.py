@@ -19,10 +19,10 @@ from model.net.tasks import TaskSpec
 from model.predictor import Instance, Predictor
 from model.state_crops import (
     ALTERNATIVE_SHARE,
+    SHAPE_FEATURES,
+    feature_count,
     relabel,
-    shape_feature_count,
     shape_features,
-    window_of,
 )
 from model.train.state_crops import accuracy, fit_head
 from model.train.state_crops import main as fit_main
@@ -69,13 +69,13 @@ def test_the_window_of_a_mask_crop_is_that_window_of_the_full_mask():
     crop = MaskCrop(rng.random((12, 9)) > 0.5, 4, 7, (30, 30))
     for window in ((0, 0, 30, 30), (10, 8, 14, 20), (0, 0, 8, 5), (20, 20, 30, 30)):
         x0, y0, x1, y1 = window
-        assert np.array_equal(window_of(crop, window), crop.full()[y0:y1, x0:x1])
+        assert np.array_equal(crop.within(*window), crop.full()[y0:y1, x0:x1])
 
 
 def test_shape_features_tell_a_band_from_a_square():
     band = shape_features(np.ones((10, 40), bool), (0.0, 0.0, 40.0, 10.0), (100, 100))
     square = shape_features(np.pad(np.ones((10, 10), bool), 5), (5.0, 5.0, 15.0, 15.0), (100, 100))
-    assert band.shape == square.shape == (shape_feature_count(),)
+    assert band.shape == square.shape == (SHAPE_FEATURES,)
     assert band[-3] == pytest.approx(np.log(4.0)) and square[-3] == pytest.approx(0.0)
     assert band[-1] == pytest.approx(1.0) and square[-1] == pytest.approx(1.0)
     assert band[:-3].min() == 1.0 and square[:-3].min() == 0.0  # the square's margin shows
@@ -83,8 +83,8 @@ def test_shape_features_tell_a_band_from_a_square():
 
 def _rigged_head(model, say: str) -> CropStateHead:
     """A head that reads every crop as ``say``."""
-    dims = sum(2 * c for c in model.backbone.out_channels) + 4 * model.backbone.out_channels[-1]
-    head = CropStateHead(in_features=dims + shape_feature_count(), classes=GARMENT_STATES, hidden=4)
+    head = CropStateHead(in_features=feature_count(model.backbone.out_channels), classes=GARMENT_STATES,
+                         hidden=4)
     with torch.no_grad():
         for layer in head.layers:
             if isinstance(layer, torch.nn.Linear):
@@ -134,6 +134,7 @@ def test_the_head_travels_with_the_checkpoint(tmp_path):
 @pytest.mark.parametrize("bad", [{"in_features": "2000", "classes": ["a", "b"]},
                                  {"in_features": 10, "classes": "flat"},
                                  {"in_features": 10, "classes": ["a", "b"], "imgsz": 100},
+                                 {"in_features": 60000, "hidden": 4000, "classes": ["a", "b"]},
                                  [1, 2]])
 def test_a_tampered_head_entry_fails_in_one_line(tmp_path, bad):
     model = build_model([TaskSpec("state", "segment", STATES)], scale="n")
@@ -195,3 +196,14 @@ def test_the_fit_command_refuses_a_folder_without_states(tmp_path):
     with pytest.raises(SystemExit) as caught:
         fit_main(["--data", str(tmp_path / "empty"), "--weights", SHIPPED, "--out", str(tmp_path / "ck")])
     assert caught.value.code == 2
+
+
+def test_a_head_that_does_not_fit_the_backbone_fails_in_one_line(tmp_path):
+    model = build_model([TaskSpec("state", "segment", STATES)], scale="n")
+    model.state_crops = _rigged_head(model, "flat")
+    save_checkpoint(model, tmp_path / "ck", {"imgsz": 64})
+    meta = json.loads((tmp_path / "ck.json").read_text())
+    wrong = {**meta["state_crops"], "in_features": meta["state_crops"]["in_features"] - 1}
+    (tmp_path / "ck.json").write_text(json.dumps({**meta, "state_crops": wrong}))
+    with pytest.raises(TeelabError, match="state_crops reads 2178 features; a scale n backbone gives 2179"):
+        load_checkpoint(tmp_path / "ck")
