@@ -18,6 +18,29 @@ prefer_passive_waiting()
 REPO = Path(__file__).resolve().parents[1]
 
 
+# The longest modules in CI (pytest --durations, 2-vCPU VM), longest first: they start at
+# once, and the short ones fill in behind them.
+LONGEST_FIRST = ("tests/model/test_learning.py", "tests/browser/test_readme_fresh_clone.py",
+                 "tests/labeller/test_model_card.py", "tests/app/test_retrain.py",
+                 "tests/browser/test_retrain_responsive.py")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """LONGEST_FIRST, then the other modules holding a ``slow`` test, then the rest; each
+    module's tests kept together and in order. The workers take modules in this order
+    (``--dist loadscope``), so the minutes-long ones do not start near the end while the
+    other worker idles."""
+    slow = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
+
+    def rank(item: pytest.Item) -> tuple[int, int]:
+        module = item.nodeid.split("::")[0]
+        if module in LONGEST_FIRST:
+            return 0, LONGEST_FIRST.index(module)
+        return (1 if module in slow else 2), 0
+
+    items.sort(key=rank)
+
+
 def run_teelab(*args: str, cwd: Path | None = None, timeout: float = 600,
                env: dict | None = None) -> subprocess.CompletedProcess:
     """Runs ``python -m app.cli ARGS`` and captures its output."""

@@ -1,7 +1,9 @@
 """The training loop: one run writes a checkpoint pair, ``metrics.jsonl`` and a curves PNG.
 
     RUN/
-      last.safetensors + last.json      the newest EMA weights (also after Ctrl-C)
+      last.safetensors + last.json      the newest EMA weights: after the first and the
+                                        last epoch, on Ctrl-C, and in between at most
+                                        every LAST_EVERY_S seconds
       best.safetensors + best.json      the EMA weights with the best mean val mask mAP;
                                         its metrics are re-scored on the whole val split
       last.optim.safetensors + .json    raw weights and optimiser state, for --resume
@@ -47,6 +49,10 @@ from model.train.train_state import load_optimizer, save_optimizer
 Progress = Callable[[dict], None]
 EpochData = Callable[[int], Path]  # epoch -> the dataset folder whose train split that epoch uses
 DEFAULT_LR = {"adamw": 1e-3, "sgd": 0.01}
+# Writing last (EMA weights, raw weights and optimiser, each fsynced) took 0.8 s a time for
+# the n-scale model on the 2-core VM: a fifth of a 2-step epoch, so short epochs save on a
+# clock instead. A killed run loses at most this much training; Ctrl-C and SIGTERM lose none.
+LAST_EVERY_S = 60.0
 
 
 @dataclass
@@ -232,6 +238,7 @@ class _Run:
         self.start_epoch, self.best_score, self.metrics = 0, -1.0, {}
         self.epochs_done, self.digests = 0, []
         self.started, self.lr = time.monotonic(), 0.0
+        self.last_saved: float | None = None  # monotonic time of the newest save of last
         self.interrupt = StepBoundaryInterrupt()
         if config.resume:
             self._resume()
@@ -368,7 +375,8 @@ class _Run:
             self.best_score = max(score, self.best_score)
             self.setup.save(self.ema.module, self.out / "best", self.metrics, epoch + 1,
                               self._run_info())
-        self._save_last(epoch + 1)
+        if final or self.last_saved is None or time.monotonic() - self.last_saved >= LAST_EVERY_S:
+            self._save_last(epoch + 1)
 
     def _save_last(self, epochs_done: int) -> None:
         """The EMA weights as ``last``, then the raw weights and optimiser for ``--resume``."""
@@ -378,6 +386,7 @@ class _Run:
                        {"epoch": epochs_done - 1, "best_score": self.best_score,
                         "ema_updates": self.ema.updates, "step": self.step,
                         "config": self.config.to_json()}, model=self.setup.core)
+        self.last_saved = time.monotonic()
 
     def _run_info(self) -> dict:
         return {"steps": self.step, "world_size": self.rank.world_size,

@@ -110,9 +110,10 @@ def test_clicks_stay_responsive_while_a_run_trains(request, retrain_server):
         record, targets = _open_targets(page, server, store, users[first])
         ui.open_folder(page, "Model")
         ui.button(page, "Retrain now").click()
-        # The launch message, not a click, so not timed: under CI's load (two workers beside
-        # test_learning) it once took longer than the 30 s default (2026-12-21).
-        ui.wait_text(page, r"Retrain run \d+ started", timeout_ms=120_000)
+        # The launch message, or the run's own status line: the server's run watcher replaces
+        # the first with the second within RUN_POLL_S, so a loaded browser could miss it
+        # (it did twice in CI, 2026-12-21 and 12-23). Not a click, so not timed.
+        ui.wait_text(page, r"Retrain run \d+ started|Run \d+: ", timeout_ms=120_000)
         before = wait_training(store.ws)
         cpu_before = cpu_seconds(before.pid)
         load = os.getloadavg()

@@ -22,6 +22,7 @@ from app.cli import main
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.data.data_index import specs_from_folder
 from model.net.build import build_model
+from model.train import loop
 from model.train.loop import TrainConfig, parameter_digest, train
 from model.train.metrics_log import read_metrics
 from tests.conftest import REPO, teelab_here
@@ -92,6 +93,21 @@ def test_resume_gives_the_weights_of_an_uninterrupted_run(data, short_run, tmp_p
         expected, found = weights(full / name), weights(halted / name)
         assert expected.keys() == found.keys()
         assert all(torch.equal(expected[key], found[key]) for key in expected), name
+
+
+@pytest.mark.parametrize("every_s, saved", [(1e9, [1, 3]), (0.0, [1, 2, 3])])
+def test_last_is_saved_after_the_first_and_final_epochs_and_on_a_clock(data, tmp_path,
+                                                                       monkeypatch, every_s,
+                                                                       saved):
+    monkeypatch.setattr(loop, "LAST_EVERY_S", every_s)
+    written = []
+    save_last = loop._Run._save_last
+    monkeypatch.setattr(loop._Run, "_save_last",
+                        lambda run, epochs_done: (written.append(epochs_done),
+                                                  save_last(run, epochs_done)))
+    result = train(tiny_config(data, tmp_path / "run", epochs=3, val_every=1000))
+    assert written == saved
+    assert load_checkpoint(result.last)[1]["epoch"] == 3
 
 
 def test_resume_needs_a_run_to_continue(data, tmp_path, capsys):
