@@ -106,14 +106,33 @@ def run_retrain(ws: Workspace, request: RetrainRequest, run_id: int | None = Non
     try:
         return RetrainJob(ws, run.id, request).run()
     except KeyboardInterrupt:
-        runs.finish_run(ws, run.id, error="cancelled: the run was interrupted")
+        runs.finish_run(ws, run.id, error=CANCELLED)
         raise RunInterrupted(run.id) from None
     except TeelabError as exc:
         runs.finish_run(ws, run.id, error=str(exc))
         raise
     except Exception as exc:
+        if interrupted(exc):
+            runs.finish_run(ws, run.id, error=CANCELLED)
+            raise RunInterrupted(run.id) from None
         runs.finish_run(ws, run.id, error=f"{type(exc).__name__}: {exc}")
         raise
+
+
+CANCELLED = "cancelled: the run was interrupted"
+
+
+def interrupted(exc: BaseException) -> bool:
+    """Whether a Ctrl-C (or SIGTERM mapped to it) lies under ``exc``. Python 3.11 wraps an
+    exception raised while a class body is set up (``__set_name__``) in a RuntimeError, so
+    a cancel that lands during a lazy import arrives as one (CI, 2026-12-23)."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 class RetrainJob:

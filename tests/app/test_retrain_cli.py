@@ -151,3 +151,26 @@ def test_the_server_thread_reports_each_run_status_change(ws):
     finally:
         scheduler.stop()
     assert seen.empty()  # nothing new: no repeat notifications
+
+
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_a_cancel_is_recorded_as_cancelled_even_inside_a_class_body(capsys, monkeypatch, ws,
+                                                                  wrapped):
+    """SIGTERM is Ctrl-C; one that lands while a lazy import builds a class reaches the job
+    as RuntimeError("Error calling __set_name__ ...") from KeyboardInterrupt on Python 3.11."""
+    from labeller.retrain import job
+
+    def stopped(_self):
+        if not wrapped:
+            raise KeyboardInterrupt
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise RuntimeError("Error calling __set_name__ on 'Field'") from interrupt
+
+    _tiny_active_model(ws)
+    monkeypatch.setattr(job.RetrainJob, "run", stopped)
+    code, _, err = teelab_here(capsys, "train", "--workspace", ws.path, "--from-active")
+    (run,) = runs.list_runs(ws)
+    assert code == 130 and err.strip().endswith("interrupted"), err
+    assert run.status == "failed" and run.error == job.CANCELLED
