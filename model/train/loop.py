@@ -239,6 +239,7 @@ class _Run:
         self.epochs_done, self.digests = 0, []
         self.started, self.lr = time.monotonic(), 0.0
         self.last_saved: float | None = None  # monotonic time of the newest save of last
+        self.best_validated = False  # best's metrics come from its own epoch's check
         self.interrupt = StepBoundaryInterrupt()
         if config.resume:
             self._resume()
@@ -375,6 +376,7 @@ class _Run:
             self.best_score = max(score, self.best_score)
             self.setup.save(self.ema.module, self.out / "best", self.metrics, epoch + 1,
                               self._run_info())
+            self.best_validated = validated
         if final or self.last_saved is None or time.monotonic() - self.last_saved >= LAST_EVERY_S:
             self._save_last(epoch + 1)
 
@@ -394,9 +396,13 @@ class _Run:
                 "seconds": round(time.monotonic() - self.started, 1)}
 
     def _final_eval(self) -> None:
-        """Scores ``best`` on the whole val split (the per-epoch check saw a part of it)."""
-        best = self.setup.load_weights(self.out / "best")
+        """Scores ``best`` on the whole val split (the per-epoch check saw a part of it), unless
+        that check already saw every val image: a second pass and write would only repeat it."""
         meta = json.loads((self.out / "best.json").read_text())
+        if self.best_validated and self.setup.checks_whole_split(self.config.val_images):
+            self.metrics = meta.get("metrics", self.metrics)
+            return
+        best = self.setup.load_weights(self.out / "best")
         self.metrics = self.setup.validate(best, None)
         self.setup.save(best, self.out / "best", self.metrics, meta.get("epoch", 0),
                           {**meta.get("run", {}), "val_scope": "all val images"})

@@ -21,7 +21,7 @@ from model.checkpoint import (
 )
 from model.compose import add_task, set_head, share_geometry
 from model.data.augment import AugmentConfig
-from model.data.data_index import specs_from_folder
+from model.data.data_index import index_dataset, specs_from_folder
 from model.data.dataset_folder import check_dataset_folder, task_file
 from model.data.datasets import MultiTaskDataset, PartsCropDataset, make_loader
 from model.eval.evaluate import evaluate_model
@@ -158,6 +158,13 @@ class TrainingSetup:
         ``max_images`` keeps the per-epoch check cheap (see :func:`score_model`)."""
         return score_model(model, self.scored, self.config.data, self.config.imgsz, str(self.device),
                            max_images=max_images)
+
+    def checks_whole_split(self, max_images: int | None) -> bool:
+        """Whether a check on ``max_images`` val images (see :meth:`validate`) scores them all."""
+        specs = [self.core.specs[name] for name in self.scored]
+        if max_images is None or not specs:
+            return True
+        return len(index_dataset(self.config.data, specs, "val")) <= max_images
 
     def save(self, model: MultiTaskModel, path: Path, metrics: dict, epoch: int,
              run: dict | None = None) -> None:

@@ -110,6 +110,23 @@ def test_last_is_saved_after_the_first_and_final_epochs_and_on_a_clock(data, tmp
     assert load_checkpoint(result.last)[1]["epoch"] == 3
 
 
+@pytest.mark.parametrize("val_images, checks", [(64, 2), (1, 3)])
+def test_best_is_scored_again_only_when_the_epoch_checks_missed_val_images(data, tmp_path,
+                                                                          monkeypatch,
+                                                                          val_images, checks):
+    """The data's val split has 2 images: a per-epoch check on 64 saw them all, on 1 not."""
+    from model.train.trainer_parts import TrainingSetup
+
+    scored = []
+    validate = TrainingSetup.validate
+    monkeypatch.setattr(TrainingSetup, "validate", lambda setup, model, max_images=None: (
+        scored.append(max_images), validate(setup, model, max_images))[1])
+    result = train(tiny_config(data, tmp_path / "run", val_images=val_images))
+    assert len(scored) == checks and scored[:2] == [val_images, val_images]
+    best = json.loads((tmp_path / "run" / "best.json").read_text())["metrics"]
+    assert best["tasks"]["state"]["images"] == 2 and result.metrics == best
+
+
 def test_resume_needs_a_run_to_continue(data, tmp_path, capsys):
     code = main(["train", "--data", str(data), "--out", str(tmp_path / "none"), "--resume",
                  "--imgsz", "64", "--workers", "0"])
