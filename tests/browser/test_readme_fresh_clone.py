@@ -2,10 +2,12 @@
 
 ``make demo`` (the port from ``DEMO_ARGS``, the only addition) builds the venv from pip's
 wheel cache and the demo workspace at its default relative path, then serves; Chromium
-must see a real photo with a good proposal first, and the line that says what to do.
-Then ``teelab --help`` and every line of the README's 10-line tour run in the clone, in
-order, each as printed: ``~`` is a temporary HOME whose ``photos/`` is a small synthetic
-set, and ``ws`` holds the shipped weights as ``v1`` at 64 px (the tour names ``ws/models/v1``).
+must see a real photo with a good proposal first, and the line that says what to do. A
+second ``teelab demo`` must then reuse that workspace (this replaced tests/app/test_demo.py,
+which built a demo workspace of its own). Then ``teelab --help`` and every line of the
+README's 10-line tour run in the clone, in order, each as printed: ``~`` is a temporary HOME
+whose ``photos/`` is a small synthetic set, and ``ws`` holds the shipped weights as ``v1`` at
+64 px (the tour names ``ws/models/v1``).
 """
 
 from __future__ import annotations
@@ -24,9 +26,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pycocotools.coco import COCO
+from sqlalchemy import func, select
 
-from labeller.demo import DEMO_PHOTOS, SHIPPED_MODEL
-from labeller.versions import register_model_version
+from db.models import Image, Label
+from labeller.demo import DEMO_PHOTOS, SHIPPED_MODEL, SHIPPED_VERSION
+from labeller.versions import active_model_version, register_model_version
 from labeller.workspace import Workspace
 from model.checkpoint import checkpoint_paths, read_meta
 from tests.browser import ui
@@ -130,6 +134,23 @@ def make_demo(browser, clone: Path, log: Path) -> dict:
         stop(make)
 
 
+def check_demo_reused(clone: Path, log: Path) -> None:
+    """What ``make demo`` built (64 images, the shipped model active, proposals), and that
+    a second ``teelab demo`` reuses it: nothing added, nothing pre-annotated again."""
+    assert "24 photos and 40 synthetic scenes added" in log.read_text(), log.read_text()[-3000:]
+    with Workspace.open(clone / DEMO_WORKSPACE) as ws:
+        assert active_model_version(ws).name == SHIPPED_VERSION
+        with ws.session() as session:
+            images = session.scalar(select(func.count()).select_from(Image))
+            proposals = session.scalar(select(func.count()).select_from(Label)
+                                       .where(Label.status == "proposed"))
+    assert images == 64 and proposals > 0
+    again = subprocess.run([str(clone / ".venv/bin/teelab"), "demo", "--no-serve"], cwd=clone,
+                           env=clean_env(), capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert "0 photos and 0 synthetic scenes added; 0 images pre-annotated" in again.stdout
+
+
 def prepare_tour(clone: Path, home: Path) -> dict[str, str]:
     """~/photos: 6 synthetic 64-px scenes with labels; ws: the shipped model as v1, active."""
     env = clean_env(HOME=str(home), PATH=f"{clone / '.venv/bin'}{os.pathsep}"
@@ -192,6 +213,7 @@ def test_readme_commands_work_in_a_fresh_clone(browser, tmp_path):
     subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
     report = make_demo(browser, clone, tmp_path / "make-demo.log")
     report["clone_to_page_s"] = round(time.monotonic() - cloned_at, 1)
+    check_demo_reused(clone, tmp_path / "make-demo.log")
     report["load_average_1_5_15"] = os.getloadavg()
     print(f"\nfresh clone -> page with proposals: {report}")
     report["tour_s"] = tour(clone, tmp_path / "home", tmp_path)
