@@ -28,7 +28,7 @@ from tests.browser.store_reads import StoreReader, clear_points
 from tests.retrain_workspace import build_retrain_workspace
 
 pytestmark = pytest.mark.slow
-CLICKS = 20
+CLICKS = 10  # each way, per browser; 20 until 2026-12-23 (the suite had to fit 20 minutes)
 USER = "clicker"
 SETTINGS = retrain_settings.RetrainSettings(schedule=False, epochs=50, batch=4, workers=0,
                                             threads=1, preannotate=False)
