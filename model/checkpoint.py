@@ -211,8 +211,8 @@ def _meta_problem(meta: dict) -> str | None:
             return f"{key}: {problem_of(meta[key])}"
     if meta.get("predict_flip") is not None and type(meta["predict_flip"]) is not bool:
         return f"predict_flip {meta['predict_flip']!r:.20} is not true or false"
-    if meta.get("state_crops") is not None and state_crops_problem(meta["state_crops"]):
-        return state_crops_problem(meta["state_crops"])
+    if meta.get("state_crops") is not None and (problem := state_crops_problem(meta["state_crops"])):
+        return problem
     try:
         specs = task_specs(meta)
         check_groups(meta.get("shared_geometry", []), {spec.name: spec for spec in specs})

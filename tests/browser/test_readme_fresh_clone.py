@@ -3,7 +3,7 @@
 ``make demo`` (the port from ``DEMO_ARGS``, the only addition) builds the venv from pip's
 wheel cache and the demo workspace at its default relative path, then serves; Chromium
 must see a real photo with a good proposal first, and the line that says what to do. A
-second ``teelab demo`` must then reuse that workspace (this replaced tests/app/test_demo.py,
+second ``make demo`` must then reuse that workspace (this replaced tests/app/test_demo.py,
 which built a demo workspace of its own). Then ``teelab --help`` and every line of the
 README's 10-line tour run in the clone, in order, each as printed: ``~`` is a temporary HOME
 whose ``photos/`` is a small synthetic set, and ``ws`` holds the shipped weights as ``v1`` at
@@ -136,7 +136,7 @@ def make_demo(browser, clone: Path, log: Path) -> dict:
 
 def check_demo_reused(clone: Path, log: Path) -> None:
     """What ``make demo`` built (64 images, the shipped model active, proposals), and that
-    a second ``teelab demo`` reuses it: nothing added, nothing pre-annotated again."""
+    a second ``make demo`` reuses it: nothing added, nothing pre-annotated again."""
     assert "24 photos and 40 synthetic scenes added" in log.read_text(), log.read_text()[-3000:]
     with Workspace.open(clone / DEMO_WORKSPACE) as ws:
         assert active_model_version(ws).name == SHIPPED_VERSION
@@ -145,8 +145,9 @@ def check_demo_reused(clone: Path, log: Path) -> None:
             proposals = session.scalar(select(func.count()).select_from(Label)
                                        .where(Label.status == "proposed"))
     assert images == 64 and proposals > 0
-    again = subprocess.run([str(clone / ".venv/bin/teelab"), "demo", "--no-serve"], cwd=clone,
-                           env=clean_env(), capture_output=True, text=True, timeout=600)
+    # As a newcomer runs it again: the README's command, told only not to serve this time.
+    again = subprocess.run(["make", "demo", "DEMO_ARGS=--no-serve"], cwd=clone, env=clean_env(),
+                           capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     assert "0 photos and 0 synthetic scenes added; 0 images pre-annotated" in again.stdout
 
