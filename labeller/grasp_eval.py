@@ -10,7 +10,10 @@ Per action:
 - ``occluded_share``: the share of proposals on an occluded garment (layer truth);
 - ``reached``: how many true garments got any proposal at all (PCK's recall part).
 Each is given with the profile's mask fallback (``with_fallback``) and without it
-(``parts_only``), and PCK per state of the true garment.
+(``parts_only``), and PCK per state of the true garment. Where the data folder has its true
+parts (``parts.json``, as ``teelab synth`` writes it), ``true_parts`` scores the model's own
+garments, states and layers with those parts in place of the predicted ones (each at score
+1, fallback on): what a perfect parts branch would give this model.
 
 Predictions come from a predictions folder (state, layer and parts files with a score on
 every annotation), so ``eval --weights`` and ``eval --predictions`` score the same way.
@@ -38,6 +41,7 @@ from model.data import dataset_folder as df
 
 PCK_SHARE = 0.05
 MODES = {"with_fallback": True, "parts_only": False}
+TRUE_PARTS = "true_parts"
 
 
 def _mask(segmentation, height: int, width: int) -> np.ndarray:
@@ -131,6 +135,8 @@ def evaluate_grasp(data: Path, predictions: Path, split: str | None = "val",
     if unknown:
         raise TeelabError(f"{data}/grasp.json: actions {', '.join(unknown)} are not in the grasp profile")
     gt_state, gt_layer = (read_json(df.task_file(data, t)) for t in ("state", "layer"))
+    gt_parts = read_json(df.task_file(data, "parts")) if df.task_file(data, "parts").is_file() else None
+    parts_index = _by_image(gt_parts) if gt_parts is not None else None
     pred = {t: read_json(df.task_file(predictions, t)) for t in ("state", "layer", "parts")
             if df.task_file(predictions, t).is_file()}
     if "state" not in pred:
@@ -140,7 +146,8 @@ def evaluate_grasp(data: Path, predictions: Path, split: str | None = "val",
     grasp_images, grasp_anns = _by_image(grasp_doc)
     indexed = {task: _by_image(doc) for task, doc in pred.items()}
     layer_names = {c["id"]: c["name"] for c in gt_layer.get("categories", [])}
-    tallies = {a: {m: _Tally() for m in MODES} for a in actions.values()}
+    modes = [*MODES, TRUE_PARTS] if gt_parts is not None else list(MODES)
+    tallies = {a: {m: _Tally() for m in modes} for a in actions.values()}
     scored = 0
     for name, image in grasp_images.items():
         if (split not in (None, "all") and df.image_split(image) != split) or not df.is_labelled(image) \
@@ -158,11 +165,19 @@ def evaluate_grasp(data: Path, predictions: Path, split: str | None = "val",
         per_task = {task: _instances(pred[task], images[name], anns)
                     for task, (images, anns) in indexed.items() if name in images}
         garments = garments_from_predictions(per_task, min_score=profile.min_garment_score)
+        with_true_parts = None
+        if parts_index is not None:
+            true_parts = _instances(gt_parts, parts_index[0][name], parts_index[1]) if name in parts_index[0] else []
+            with_true_parts = garments_from_predictions({**per_task, "parts": true_parts},
+                                                        min_score=profile.min_garment_score)
         for category, action in actions.items():
             truth = {a["garment_id"]: a for a in grasp_anns.get(image["id"], []) if a["category_id"] == category}
             for mode, fallback in MODES.items():
                 proposals = propose(garments, profile, action, fallback=fallback)
                 _score(tallies[action][mode], proposals, truth, owner, occluded, sizes)
+            if with_true_parts is not None:
+                _score(tallies[action][TRUE_PARTS], propose(with_true_parts, profile, action), truth, owner,
+                       occluded, sizes)
     if not scored:
         raise TeelabError(f"{predictions}: no image of split {split} in common with {data}/grasp.json")
     return {"images": scored, "pck_share": PCK_SHARE, "min_garment_score": profile.min_garment_score,

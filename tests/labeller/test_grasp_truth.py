@@ -101,6 +101,28 @@ def test_the_truth_itself_scores_full_pck_and_a_shifted_one_does_not(synth, tmp_
     assert any(line.startswith("  pick-top    with_fallback  PCK") for line in lines)
 
 
+@pytest.mark.slow
+def test_true_parts_scores_the_models_garments_with_the_datas_own_parts(synth, tmp_path):
+    out, _ = synth
+    # Exact garments and layers, no parts at all: only the mask fallback can place points.
+    folder = tmp_path / "no-parts"
+    folder.mkdir()
+    for task in ("state", "layer"):
+        write_json_atomic(df.task_file(folder, task), as_predictions(load(out, task)))
+    write_json_atomic(df.task_file(folder, "parts"), {**load(out, "parts"), "annotations": []})
+    report = evaluate_grasp(out, folder, split="all")
+    pick = report["actions"]["pick-top"]
+    assert pick["parts_only"]["proposals"] == 0
+    assert pick["true_parts"]["pck"] >= 0.9 > pick["with_fallback"]["pck"] + 0.2, pick
+    assert any(line.startswith("  pick-top    true_parts     PCK") for line in format_grasp(report))
+    # A data folder without its parts has no such row.
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for task in ("state", "layer", df.GRASP_TASK):
+        write_json_atomic(df.task_file(bare, task), load(out, task))
+    assert set(evaluate_grasp(bare, folder, split="all")["actions"]["pick-top"]) == {"with_fallback", "parts_only"}
+
+
 def test_a_predictions_folder_without_state_is_one_error(synth, tmp_path):
     out, _ = synth
     (tmp_path / "empty").mkdir()
