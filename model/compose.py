@@ -34,7 +34,9 @@ def compose(single_task_checkpoints: list[Source], backbone_from: Source) -> Mul
     """One model: the backbone of ``backbone_from``, each source's tasks (neck and head).
 
     Every task keeps its own neck and head weights, so with the same backbone weights a
-    composed task gives exactly its source's outputs. All sources must share one scale.
+    composed task gives exactly its source's outputs. All sources must share one scale. The
+    state head on crops (:mod:`model.net.state_crops`) reads the backbone's features alone,
+    so ``backbone_from``'s comes along with its backbone.
     """
     if not single_task_checkpoints:
         raise TeelabError("compose needs at least one source checkpoint")
@@ -52,7 +54,8 @@ def compose(single_task_checkpoints: list[Source], backbone_from: Source) -> Mul
             if taken:
                 raise TeelabError(f"task {taken[0]} comes from more than one source ({given})")
             branches[name] = copy.deepcopy(branch)
-    return MultiTaskModel(copy.deepcopy(base.backbone), branches).eval()
+    return MultiTaskModel(copy.deepcopy(base.backbone), branches,
+                          state_crops=copy.deepcopy(getattr(base, "state_crops", None))).eval()
 
 
 def take_branch(model: MultiTaskModel, task: str, donor: Source) -> MultiTaskModel:

@@ -7,7 +7,9 @@ from common.errors import TeelabError
 from model.checkpoint import load_checkpoint, save_checkpoint
 from model.compose import add_task, compose, set_head
 from model.net.build import build_model, build_single_task
+from model.net.state_crops import CropStateHead
 from model.net.tasks import TaskSpec
+from model.state_crops import feature_count
 
 STATE = TaskSpec("state", "segment", ("flat", "strip", "stack"))
 PARTS = TaskSpec("parts", "segment", ("collar", "sleeve"))
@@ -46,6 +48,24 @@ def test_composed_tasks_give_their_sources_outputs(singles):
             alone = model(images)[name]
             for key in ("boxes", "scores", "mask_coef", "proto"):
                 assert torch.allclose(together[name][key], alone[key], atol=1e-5), (name, key)
+
+
+def test_the_state_head_on_crops_comes_with_the_backbone_it_reads(singles, tmp_path):
+    folder, models = singles
+    state = models["state"]
+    head = CropStateHead(in_features=feature_count(state.backbone.out_channels), classes=STATE.classes, hidden=4)
+    torch.nn.init.normal_(head.layers[1].weight)
+    state.state_crops = head
+    try:
+        save_checkpoint(state, tmp_path / "state_head")
+    finally:
+        state.state_crops = None
+    composed = compose([tmp_path / "state_head", folder / "parts"], backbone_from=tmp_path / "state_head")
+    assert composed.state_crops is not None
+    for name, value in head.state_dict().items():
+        assert torch.equal(composed.state_crops.state_dict()[name], value), name
+    # A backbone taken from a model without one brings none.
+    assert compose([tmp_path / "state_head", folder / "parts"], backbone_from=folder / "parts").state_crops is None
 
 
 def test_compose_refuses_mixed_scales_and_repeated_tasks(singles, tmp_path):
