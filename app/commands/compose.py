@@ -57,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     }
     if scores:
         meta["metrics"] = {"tasks": scores}
+    if getattr(model, "state_crops", None) is not None and "state_crops_fit" in base:
+        meta["state_crops_fit"] = base["state_crops_fit"]  # the head came with the backbone
     weights, json_path = save_checkpoint(model, args.out, meta, half=args.half)
     result = {"out": str(args.out), "weights": str(weights), "meta": str(json_path),
               "tasks": list(model.specs), "backbone_from": str(args.backbone_from),

@@ -94,11 +94,15 @@ def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys,
 
     from model.checkpoint import load_checkpoint, save_checkpoint
     from model.net.build import build_model
+    from model.net.state_crops import CropStateHead
     from model.net.tasks import TaskSpec
+    from model.state_crops import feature_count
 
     torch.manual_seed(1)
     base = build_model([TaskSpec("state", "segment", ("x", "y")), TaskSpec("parts", "segment", ("p",))],
                        head="yolov8")
+    base.state_crops = CropStateHead(in_features=feature_count(base.backbone.out_channels), classes=("x", "y"),
+                                     hidden=4)
     tuned = copy.deepcopy(base)  # the parts branch retrained on base's own backbone
     with torch.no_grad():
         for value in tuned.tasks["parts"].parameters():
@@ -109,7 +113,8 @@ def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys,
     scored = {name: {"tasks": {task: {"segm": {"map50": rank / 10}} for task in ("state", "parts")}}
               for rank, name in enumerate(("base", "tuned", "other"), start=1)}
     for name, model in (("base", base), ("tuned", tuned), ("other", other)):
-        save_checkpoint(model, tmp_path / name, {"imgsz": 320, "metrics": scored[name]})
+        save_checkpoint(model, tmp_path / name, {"imgsz": 320, "metrics": scored[name],
+                                                 "state_crops_fit": {"seed": len(name)}})
     code, out, err = teelab_here(capsys, "compose", "--from", tmp_path / "base", "--backbone-from",
                                  tmp_path / "base", "--task-from", f"parts={tmp_path / 'tuned'}",
                                  "--out", tmp_path / "mixed")
@@ -119,6 +124,8 @@ def test_compose_task_from_takes_one_branch_and_refuses_another_backbone(capsys,
         source = tuned if key.startswith("tasks.parts.") else base
         assert torch.equal(value, source.state_dict()[key]), key
     assert meta["data"]["task_from"] == {"parts": str(tmp_path / "tuned")}
+    # The state head on crops (its weights checked above) and its record come with the backbone.
+    assert mixed.state_crops is not None and meta["state_crops_fit"] == {"seed": len("base")}
     # Each task keeps the scores of the checkpoint its branch came from.
     assert meta["metrics"]["tasks"] == {"state": {"segm": {"map50": 0.1}}, "parts": {"segm": {"map50": 0.2}}}
     for given, message in ((f"parts={tmp_path / 'other'}", "its backbone is not the model's"),
