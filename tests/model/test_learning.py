@@ -23,8 +23,8 @@ SCENES = 12
 # release that drew it. 12 scenes (10 training images, 80 epochs of 2 steps) memorise with
 # room to spare: 0.85 / 0.91 / 0.78 / 0.76 on seeds 1-4 at 256 px (opencv-python-headless
 # 5.1.0.95). At 192 px, 0.71 / 0.97 / 0.97 / 0.75, in 155-169 s of training with two runs
-# side by side, against 291 s alone at 256 px: this test was the suite's longest. 60 epochs fell to 0.09-0.39: the memorising happens in
-# the last quarter of the cosine schedule.
+# side by side, against 291 s alone at 256 px: this test was the suite's longest. 60 epochs
+# fell to 0.09-0.39: the memorising happens in the last quarter of the cosine schedule.
 SETTINGS = dict(imgsz=IMGSZ, epochs=80, batch=4, optimizer="sgd", lr=0.01, seed=1,
                 augment="off", parts_crops=False, workers=0, threads=1, val_every=1000,
                 val_images=1)
